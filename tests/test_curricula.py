@@ -94,3 +94,46 @@ def test_levels_for_update_mixes_buffer_and_fresh(sfl_curriculum):
     state = state.replace(levels=state.levels.replace(agent_dir=jnp.full(3, 9)))
     levels, _ = sfl_curriculum.levels_for_update(state, jax.random.PRNGKey(2), 32)
     assert np.sum(np.asarray(levels.agent_dir) == 9) == 16  # rho = 0.5 of 32 envs
+
+
+def _stats(advantages, values, rewards, dones, success, masks=None):
+    as_tba = lambda x: jnp.asarray(x, jnp.float32).T[..., None] if np.ndim(x) == 2 else jnp.asarray(x, jnp.float32)
+    advantages, values, rewards = as_tba(advantages), as_tba(values), as_tba(rewards)
+    masks = jnp.ones_like(values) if masks is None else jnp.asarray(masks, jnp.float32)
+    success = (as_tba(success) > 0) if np.ndim(success) == 2 else jnp.asarray(success, bool)
+    return scores.episode_stats(values, advantages, rewards, jnp.asarray(dones, bool).T, masks, success)
+
+
+def test_regret_scores_by_hand():
+    # env 0: episodes [0..2] and [3..5]; env 1: one episode [0..3], the trailing [4, 5] is still running;
+    # env 2: no completed episode.
+    dones = [[0, 0, 1, 0, 0, 1], [0, 0, 0, 1, 0, 0], [0] * 6]
+    advantages = [[1, -2, 3, 0.5, -0.5, 1.5], [2, 2, 2, 2, 100, 100], [1] * 6]
+    values = [[1, 2, 3, 4, 5, 6], [0, 0, 0, 0, 9, 9], [0] * 6]
+    rewards = [[0, 0, 1, 0, 0, 0.5], [0, 0, 0, 0.25, 7, 7], [0] * 6]
+    success = [[0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 1, 1], [0] * 6]
+    stats = _stats(advantages, values, rewards, dones, success)
+    np.testing.assert_array_equal(stats.completed, [2, 1, 0])
+    np.testing.assert_array_equal(stats.successes[:, 0], [1, 1, 0])
+    # PVL: episode means of max(A, 0): (1+0+3)/3 and (0.5+0+1.5)/3 -> mean 1; env 1: 2.
+    np.testing.assert_allclose(scores.pvl(stats), [1.0, 2.0, -np.inf], rtol=1e-6)
+    # L1: (1+2+3)/3 = 2 and (0.5+0.5+1.5)/3 -> mean 17/12; env 1: 2.
+    np.testing.assert_allclose(scores.l1_value_loss(stats), [17 / 12, 2.0, -np.inf], rtol=1e-6)
+    # returns: env 0 episodes 1 and 0.5; env 1: 0.25 (the 14 of the running episode does not count).
+    np.testing.assert_allclose(stats.max_return[:2, 0], [1.0, 0.25])
+    np.testing.assert_allclose(stats.mean_return[:2, 0], [0.75, 0.25])
+    assert stats.max_return[2, 0] == -np.inf
+    # MaxMC with R_max = 1 on every level: 1 − mean V over episodes (2 and 5 -> 3.5; env 1: 0).
+    np.testing.assert_allclose(scores.max_mc(stats, jnp.ones((3, 1))), [-2.5, 1.0, -np.inf], rtol=1e-6)
+    np.testing.assert_allclose(scores.learnability_from_stats(stats), [0.25, 0.0, 0.0])
+
+
+def test_regret_scores_average_agents_over_their_active_steps():
+    # one env, two agents, one episode of 4 steps; agent 1 arrives after step 1 (masked afterwards).
+    advantages = jnp.array([[[1.0, 2.0]], [[1.0, 2.0]], [[1.0, 9.0]], [[1.0, 9.0]]])
+    masks = jnp.array([[[1, 1]], [[1, 1]], [[1, 0]], [[1, 0]]])
+    success = jnp.array([[[0, 1]]] * 4, bool)
+    stats = scores.episode_stats(jnp.zeros((4, 1, 2)), advantages, jnp.zeros((4, 1, 2)),
+                                 jnp.array([[0], [0], [0], [1]], bool), masks, success)
+    np.testing.assert_allclose(scores.pvl(stats), [1.5])
+    np.testing.assert_array_equal(stats.successes, [[0, 1]])

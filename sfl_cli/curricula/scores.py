@@ -1,12 +1,16 @@
-"""Level scores from success rates (SPEC §1): learnability p(1-p) and the variants the paper studies.
+"""Level scores: learnability p(1-p) and the variants the paper studies, from success rates (SPEC §1),
+and the regret approximations MaxMC, PVL and L1 value loss from a rollout (SPEC §2).
 
-Every score is 0 at p = 0 and p = 1. A level with no completed episode has no success rate and scores
-0. Multi-agent levels sum the per-agent scores.
+Every learnability-family score is 0 at p = 0 and p = 1; a level with no completed episode has no success
+rate and scores 0; multi-agent levels sum the per-agent scores. Regret scores average over agents and are
+-inf on a level without a completed episode.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+from flax import struct
 
 from sfl_cli.errors import SflError
 
@@ -57,3 +61,80 @@ def level_scores(score_fn, successes, completed):
     rate = jnp.where(completed > 0, successes / jnp.maximum(completed, 1), 0.0)
     per_agent = jnp.where(completed > 0, score_fn(rate), 0.0)
     return jnp.sum(per_agent, axis=-1), rate
+
+
+# --- regret approximations (SPEC §2), from one rollout's values, advantages, rewards and dones ----------
+
+@struct.dataclass
+class EpisodeStats:
+    """Per env (and agent) over the *completed* episodes of a rollout: the mean of each episode's
+    time-average (over the agent's active steps). A trailing episode still running is not counted."""
+
+    completed: jax.Array  # [B] completed episodes
+    successes: jax.Array  # [B, A] completed episodes in which the agent reached its goal
+    positive_advantage: jax.Array  # [B, A] mean over episodes of mean_t max(A_t, 0)
+    absolute_advantage: jax.Array  # [B, A] ... of mean_t |A_t|
+    value: jax.Array  # [B, A] ... of mean_t V(o_t)
+    mean_return: jax.Array  # [B, A] mean episodic return
+    max_return: jax.Array  # [B, A] highest episodic return (-inf without a completed episode)
+
+
+def episode_stats(values, advantages, rewards, dones, masks, success) -> EpisodeStats:
+    """values, advantages, rewards, masks, success: time-major [T, B, A]; dones [T, B] (the episode
+    ended at this step; success is read there)."""
+    masks = masks.astype(jnp.float32)
+    batch_agents = values.shape[1:]
+    zeros = jnp.zeros(batch_agents, jnp.float32)
+
+    def step(carry, x):
+        running, totals = carry
+        value, advantage, reward, done, mask, won = x
+        running = jax.tree.map(jnp.add, running, (mask * jnp.maximum(advantage, 0), mask * jnp.abs(advantage),
+                                                  mask * value, mask, reward))
+        positive, absolute, value_sum, steps, episode_return = running
+        per_step = lambda total: total / jnp.maximum(steps, 1)
+        ended = done[:, None]
+        add = lambda total, new: total + jnp.where(ended, new, 0.0)
+        completed, successes, tot_positive, tot_absolute, tot_value, tot_return, best = totals
+        totals = (completed + done, successes + (ended & won), add(tot_positive, per_step(positive)),
+                  add(tot_absolute, per_step(absolute)), add(tot_value, per_step(value_sum)),
+                  add(tot_return, episode_return), jnp.where(ended, jnp.maximum(best, episode_return), best))
+        running = jax.tree.map(lambda r: jnp.where(ended, 0.0, r), running)
+        return (running, totals), None
+
+    totals = (jnp.zeros(batch_agents[:1], jnp.int32), jnp.zeros(batch_agents, jnp.int32), zeros, zeros, zeros, zeros,
+              jnp.full(batch_agents, -jnp.inf))
+    (_, totals), _ = jax.lax.scan(step, ((zeros,) * 5, totals), (values, advantages, rewards, dones, masks, success))
+    completed, successes, positive, absolute, value, episode_return, best = totals
+    per_episode = lambda total: total / jnp.maximum(completed, 1)[:, None]
+    return EpisodeStats(completed=completed, successes=successes, positive_advantage=per_episode(positive),
+                        absolute_advantage=per_episode(absolute), value=per_episode(value),
+                        mean_return=per_episode(episode_return), max_return=best)
+
+
+def _scored(stats: EpisodeStats, per_agent):
+    """Mean over agents; -inf on envs without a completed episode (they never displace a level)."""
+    return jnp.where(stats.completed > 0, per_agent.mean(axis=-1), -jnp.inf)
+
+
+def pvl(stats: EpisodeStats):
+    """Positive value loss: mean over completed episodes of mean_t max(A_t, 0)."""
+    return _scored(stats, stats.positive_advantage)
+
+
+def l1_value_loss(stats: EpisodeStats):
+    return _scored(stats, stats.absolute_advantage)
+
+
+def max_mc(stats: EpisodeStats, max_return):
+    """MaxMC: mean over completed episodes of mean_t (R_max − V(o_t)); `max_return` [B, A] is the highest
+    return ever seen on the level (the caller keeps it, e.g. max(stored, stats.max_return))."""
+    return _scored(stats, max_return - stats.value)
+
+
+def learnability_from_stats(stats: EpisodeStats, score_fn=learnability):
+    """The learnability family from the same rollout (summed over agents, 0 without an episode, SPEC §1)."""
+    return level_scores(score_fn, stats.successes, stats.completed)[0]
+
+
+REGRET_SCORES = ("maxmc", "pvl", "l1")
