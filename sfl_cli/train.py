@@ -359,3 +359,40 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                             params=trainer.env_params, extra_columns=pick(columns),
                             generator={"kind": "curriculum-buffer", "method": config["method"], "update": update})
     return status
+
+
+@struct.dataclass
+class TrainedRun:
+    """A run directory read back for evaluation: its config, the trainer that compiles its policy, and the
+    final parameters of each seed."""
+
+    path: Path = struct.field(pytree_node=False)
+    config: dict = struct.field(pytree_node=False)
+    trainer: Trainer = struct.field(pytree_node=False)
+    params: dict = struct.field(pytree_node=False)  # seed -> network parameters
+
+    @property
+    def env_name(self) -> str:
+        return self.config["env"]["name"]
+
+    @property
+    def method(self) -> str:
+        return self.config["method"]
+
+
+def load_run(run_dir, seeds: list[int] | None = None) -> TrainedRun:
+    """The run in `run_dir` with the parameters of `seeds` (default: every seed of the run)."""
+    from sfl_cli import runs
+    from sfl_cli.errors import SflError
+
+    config = runs.read_config(run_dir)
+    config.pop("versions", None)
+    trainer = trainer_for(config)
+    all_seeds = [config["seed"] + i for i in range(config["seeds"])]
+    for seed in seeds or []:
+        if seed not in all_seeds:
+            raise SflError(f"{run_dir} has seeds {', '.join(map(str, all_seeds))}, not {seed}")
+    shapes = jax.eval_shape(trainer._init_one, jax.random.PRNGKey(0)).train_state.params
+    template = jax.tree.map(lambda shape: np.zeros(shape.shape, shape.dtype), shapes)
+    params = {seed: runs.load_params(run_dir, seed, template) for seed in (seeds or all_seeds)}
+    return TrainedRun(path=Path(run_dir), config=config, trainer=trainer, params=params)

@@ -65,3 +65,13 @@ def run_cli(capsys):
         return exit_.value.code, out, err
 
     return run
+
+
+@pytest.fixture(scope="session")
+def tiny_minigrid_runs(tmp_path_factory):
+    """Two tiny trained Minigrid run directories, {"dr": 2 seeds, "sfl": 1 seed}, shared by the evaluation
+    and analysis tests (they are the configs of tests/test_train.py, so the programs compile once)."""
+    from train_support import train_tiny
+
+    root = tmp_path_factory.mktemp("runs")
+    return {"dr": train_tiny(root / "dr", "minigrid", "dr", seeds=2), "sfl": train_tiny(root / "sfl", "minigrid", "sfl")}

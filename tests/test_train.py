@@ -12,26 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from sfl_cli import config as configuration, levelsets, runs, train
-
-TINY = {"ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.updates": "4", "ppo.epochs": "1", "ppo.minibatches": "2",
-        "sfl.num_levels": "8", "sfl.score_batch": "8", "sfl.buffer_size": "2", "sfl.rollout_steps": "12",
-        "sfl.refresh_every": "2", "eval.every": "0", "eval.episodes": "1", "run.checkpoint_every": "1"}
-TINY_NETWORK = {"minigrid": {"network.lstm_size": "8", "network.head_size": "8"},
-                "jaxnav": {"network.hidden_size": "8", "network.gru_size": "8", "network.head_size": "8"}}
-TINY_NETWORK["jaxnav-multi"] = TINY_NETWORK["jaxnav"]
-
-
-def tiny(env, method, **extra):
-    overrides = {**TINY, **TINY_NETWORK[env], **{k: str(v) for k, v in extra.items()}}
-    if method != "sfl":
-        overrides = {k: v for k, v in overrides.items() if not k.startswith("sfl.")}
-    return configuration.resolve(env, method, "cpu", None, overrides)
-
-
-def final_params(run_dir, config, seed):
-    template = jax.tree.map(lambda x: np.asarray(x[0]), train.trainer_for(config).init(train.seed_keys(config)).train_state.params)
-    return runs.load_params(run_dir, seed, template)
-
+from train_support import final_params, tiny, tiny_cli_sets
 
 @pytest.mark.parametrize("env", ["minigrid", "jaxnav", "jaxnav-multi"])
 @pytest.mark.parametrize("method", ["dr", "sfl"])
@@ -97,8 +78,7 @@ def test_two_devices_equal_one(tmp_path):
     config = tiny("minigrid", "dr", seeds=2)
     runs.create(tmp_path / "one", config)
     train.run(config, tmp_path / "one", log=lambda text: None)
-    sets = [arg for key, value in {**TINY, **TINY_NETWORK["minigrid"]}.items() if not key.startswith("sfl.")
-            for arg in ("--set", f"{key}={value}")]
+    sets = tiny_cli_sets("minigrid")
     environment = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     result = subprocess.run([Path(sys.executable).parent / "sfl", "train", "--env", "minigrid", "--method", "dr",
                              "--preset", "cpu", *sets, "--seeds", "2", "--out", tmp_path / "two"],
@@ -113,8 +93,7 @@ def test_two_devices_equal_one(tmp_path):
 
 
 def test_cli_train_and_info(run_cli, tmp_path):
-    sets = [arg for key, value in {**TINY, **TINY_NETWORK["minigrid"]}.items() if not key.startswith("sfl.")
-            for arg in ("--set", f"{key}={value}")]
+    sets = tiny_cli_sets("minigrid")
     code, out, err = run_cli("train", "--env", "minigrid", "--method", "dr", "--preset", "cpu", *sets,
                          "--updates", 4, "--out", tmp_path / "run", "--json")
     assert code == 0 and json.loads(out)["state"] == "finished"
