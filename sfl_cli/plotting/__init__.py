@@ -1,4 +1,5 @@
-"""Every figure sfl draws. Figures are written atomically (a temporary file, then a rename)."""
+"""Every figure sfl draws: helpers and level renders here, one module per topic beside it (cvar, scores, ...).
+Figures are written atomically (a temporary file, then a rename)."""
 
 from __future__ import annotations
 
