@@ -16,7 +16,10 @@ from typing import Any
 from sfl_cli.errors import SflError
 
 ENVS = ("minigrid", "jaxnav", "jaxnav-multi")
-METHODS = ("dr", "sfl")
+METHODS = ("dr", "sfl", "plr", "robust-plr", "accel", "robust-accel", "perfect-regret")
+PLR_METHODS = ("plr", "robust-plr", "accel", "robust-accel")  # configured by the `plr` section
+ACCEL_METHODS = ("accel", "robust-accel")  # ... and the `accel` section
+SFL_METHODS = ("sfl", "perfect-regret")  # configured by the `sfl` section
 PRESETS = ("paper", "paper-table", "cpu")
 
 # SPEC §4 (published settings).
@@ -42,23 +45,34 @@ SFL = {
                    max_episodes=10, score="learnability", sample_order="uniform", score_batch=5000),
 }
 SFL["jaxnav-multi"] = SFL["jaxnav"]
+# SPEC §2, the published PLR/ACCEL baseline settings (the same for every env).
+PLR = dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_ratio=1.0, prioritization="topk",
+           temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")
+ACCEL = {"minigrid": dict(num_edits=20), "jaxnav": dict(num_edits=20), "jaxnav-multi": dict(num_edits=20)}
 # Where the paper's table differs from the published code.
 PAPER_TABLE = {
-    "jaxnav": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0},
-    "jaxnav-multi": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0},
-    "minigrid": {},
+    "jaxnav": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0,
+               "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
+    "jaxnav-multi": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0,
+                     "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
+    "minigrid": {"plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
 }
 # Not the paper's setting: small enough to run on a 2-core CPU in minutes. Tuned to learn visibly on
 # easy Minigrid mazes; the JaxNav rows do not learn visibly yet in their 60 updates (to tune).
 CPU = {
     "minigrid": {"env.params.n_walls": 25, "ppo.num_envs": 32, "ppo.num_steps": 128, "ppo.updates": 60,
                  "network.lstm_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000, "sfl.refresh_every": 10,
-                 "sfl.buffer_size": 64, "sfl.score_batch": 256, "eval.every": 10},
+                 "sfl.buffer_size": 64, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 10},
     "jaxnav": {"ppo.num_envs": 32, "ppo.num_steps": 128, "ppo.updates": 60, "network.hidden_size": 64,
                "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000,
-               "sfl.refresh_every": 10, "sfl.buffer_size": 32, "sfl.score_batch": 256, "eval.every": 10},
+               "sfl.refresh_every": 10, "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256,
+               "eval.every": 10},
 }
 CPU["jaxnav-multi"] = {**CPU["jaxnav"], "ppo.num_envs": 16}
+# PLR scores a level only from completed episodes (SPEC §2): like the published num_steps, the cpu
+# rollouts of the PLR methods cover a whole episode limit, so every new level gets a score.
+CPU_PLR = {"minigrid": {"ppo.num_steps": 256}, "jaxnav": {"ppo.num_steps": 512},
+           "jaxnav-multi": {"ppo.num_steps": 512}}
 
 
 def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
@@ -79,9 +93,16 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
         "eval": {"every": 50, "episodes": 10},
         "run": {"checkpoint_every": 50, "time_budget": ""},
     }
-    if method == "sfl":
-        config["sfl"] = dict(SFL[env])
-    overrides = {"paper": {}, "paper-table": PAPER_TABLE[env], "cpu": CPU[env]}[name]
+    if method in SFL_METHODS:
+        config["sfl"] = dict(SFL[env], **({"score": "perfect_regret"} if method == "perfect-regret" else {}))
+    if method in PLR_METHODS:
+        config["plr"] = dict(PLR)
+    if method in ACCEL_METHODS:
+        if env not in ACCEL:
+            raise SflError(f"{method} needs a level mutator; env {env!r} has none (use plr or robust-plr)")
+        config["accel"] = dict(ACCEL[env])
+    cpu = {**CPU[env], **(CPU_PLR.get(env, {}) if method in PLR_METHODS else {})}
+    overrides = {"paper": {}, "paper-table": PAPER_TABLE[env], "cpu": cpu}[name]
     return apply_overrides(config, {k: v for k, v in overrides.items() if k.split(".")[0] in config},
                            allow_new_env_params=True)
 
@@ -182,3 +203,37 @@ def validate(config: dict) -> None:
         scores.get(sfl["score"])  # validates the name
         if sfl["sample_order"] not in ("uniform", "ordered"):
             raise SflError(f"sfl.sample_order must be 'uniform' or 'ordered', got {sfl['sample_order']!r}")
+    if "plr" in config:
+        _validate_plr(config["plr"])
+    if "accel" in config and config["accel"]["num_edits"] < 1:
+        raise SflError(f"accel.num_edits must be at least 1, got {config['accel']['num_edits']}")
+
+
+def _validate_plr(plr: dict) -> None:
+    from sfl_cli.curricula import buffer, scores
+
+    if plr["capacity"] < 1:
+        raise SflError(f"plr.capacity must be at least 1, got {plr['capacity']}")
+    for key in ("replay_prob", "staleness_coeff", "minimum_fill_ratio"):
+        if not 0 <= plr[key] <= 1:
+            raise SflError(f"plr.{key} must be in [0, 1], got {plr[key]}")
+    if plr["prioritization"] not in buffer.PRIORITIZATIONS:
+        raise SflError(f"plr.prioritization must be one of {', '.join(buffer.PRIORITIZATIONS)}, "
+                       f"got {plr['prioritization']!r}")
+    if plr["temperature"] <= 0:
+        raise SflError(f"plr.temperature must be positive, got {plr['temperature']}")
+    if plr["topk_k"] < 1:
+        raise SflError(f"plr.topk_k must be at least 1, got {plr['topk_k']}")
+    scores.validate_name(plr["score"])
+
+
+def score_key(method: str) -> str:
+    """The config key `--score` sets for `method`."""
+    if method not in METHODS:
+        raise SflError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
+    if method in PLR_METHODS:
+        return "plr.score"
+    if method in SFL_METHODS:
+        return "sfl.score"
+    raise SflError(f"--score does not apply to --method {method} (it has no level scores); "
+                   f"use it with {', '.join(SFL_METHODS + PLR_METHODS)}")

@@ -3,9 +3,11 @@ program (every function below is vmapped over a leading seed axis).
 
 Each update: the curriculum picks `num_envs` levels, every env starts a fresh episode on its level
 (recurrent state zeroed), the current policy acts for `num_steps` steps with auto-replay, and PPO
-updates on the rollout. A curriculum's periodic phase (SFL's learnable-level collection) runs between
-updates with the current parameters and no gradients. The host loop (`run`) times each phase, logs,
-evaluates on the hand-designed test set, checkpoints and resumes.
+updates on the rollout (unless the curriculum withholds the step: the robust methods); the curriculum
+may score the levels from the rollout's episode statistics (PLR, ACCEL). A curriculum's periodic phase
+(SFL's learnable-level collection) runs between updates with the current parameters and no gradients.
+The host loop (`run`) times each phase, logs, evaluates on the hand-designed test set, checkpoints and
+resumes.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from flax.training.train_state import TrainState
 
 from sfl_cli import curricula, envs, levelsets, rollout
 from sfl_cli.agents import networks, policy, ppo
-from sfl_cli.curricula.scores import learnability
+from sfl_cli.curricula import scores
 
 LEVELSETS = Path(__file__).resolve().parents[1] / "levelsets"
 TEST_SETS = {"minigrid": ("minigrid_holdout.parquet", None), "jaxnav": ("jaxnav_test_maps.parquet", "single"),
@@ -118,6 +120,13 @@ class Trainer:
         train_state, losses = ppo.update(key_ppo, state.train_state, start.hidden, transitions, advantages, targets,
                                          settings["epochs"], settings["minibatches"], settings["clip_eps"],
                                          settings["vf_coef"], settings["ent_coef"])
+        gradient = self.curriculum.takes_gradient(curriculum_state)
+        if gradient is not True:  # a traced choice per seed (robust methods): keep the old state where False
+            train_state = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), train_state, state.train_state)
+        if self.curriculum.observes_rollout:
+            stats = scores.episode_stats(trajectory.values, advantages.reshape(num_steps, num_envs, agents),
+                                         trajectory.rewards, trajectory.dones, trajectory.masks, trajectory.success)
+            curriculum_state = self.curriculum.observe(curriculum_state, levels, stats)
         metrics = {**losses, **self._rollout_metrics(trajectory, levels), **self.curriculum.diagnostics(curriculum_state)}
         return SeedState(train_state=train_state, curriculum=curriculum_state, key=key), metrics
 
@@ -137,7 +146,7 @@ class Trainer:
         episode_success = jnp.where(dones, trajectory.success.mean(axis=-1), 0.0)
         per_level = jnp.sum(episode_success, axis=0) / jnp.maximum(jnp.sum(dones, axis=0), 1)
         seen = jnp.sum(dones, axis=0) > 0
-        level_learnability = jnp.where(seen, learnability(per_level), jnp.nan)
+        level_learnability = jnp.where(seen, scores.learnability(per_level), jnp.nan)
         described = jax.vmap(lambda level: {"solvable": self.env.is_solvable(level, self.env_params),
                                             **self.env.level_metrics(level, self.env_params)})(levels)
         path = described["shortest_path"].astype(jnp.float32)
@@ -350,13 +359,12 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
             break
     finished = update >= total
     save("finished" if finished else "stopped")
-    buffer = trainer.curriculum.buffer(states.curriculum)
-    if buffer is not None:
-        levels, columns = buffer
-        for index, seed in enumerate(seeds):
-            pick = lambda tree: jax.tree.map(lambda x: np.asarray(x[index]), tree)
-            levelsets.write(run_dir / f"buffer-seed-{seed}.parquet", trainer.env.name, pick(levels),
-                            params=trainer.env_params, extra_columns=pick(columns),
+    for index, seed in enumerate(seeds):
+        buffer = trainer.curriculum.buffer(jax.tree.map(lambda x: np.asarray(x[index]), states.curriculum))
+        if buffer is not None:
+            levels, columns = buffer
+            levelsets.write(run_dir / f"buffer-seed-{seed}.parquet", trainer.env.name, levels,
+                            params=trainer.env_params, extra_columns=columns,
                             generator={"kind": "curriculum-buffer", "method": config["method"], "update": update})
     return status
 

@@ -6,19 +6,27 @@ state pytree; the trainer never looks inside it.
   outside the training step, with `evaluate(levels, key) -> (successes [N, A], completed [N])` rolling
   out the *current* policy without gradients.
 - `levels_for_update(state, key, num_envs) -> (levels, state)`: what the next update trains on.
-- `observe(state, levels, outcome) -> state`: what it learns from the training rollout
-  (`outcome`: per-env `successes`, `completed`, `returns`).
-- `diagnostics(state) -> dict` of scalars; `buffer(state) -> (levels, columns) | None` to save.
+- `takes_gradient(state)`: whether this update applies its PPO step (Python True, or a traced bool:
+  the robust methods learn only from replayed levels).
+- `observe(state, levels, stats) -> state`: what it learns from the training rollout, called only when
+  `observes_rollout` (`stats`: the rollout's per-env `scores.EpisodeStats`).
+- `diagnostics(state) -> dict` of scalars, after `observe`.
+- `buffer(state) -> (levels, columns) | None`: the levels to save, of ONE seed's state (host side,
+  numpy), with per-level columns (e.g. score).
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
+
+from sfl_cli import generate
 
 
 class Curriculum:
     name: str
     refresh_every: int | None = None
+    observes_rollout = False
 
     def __init__(self, env, env_params, config: dict):
         self.env, self.env_params, self.config = env, env_params, config
@@ -32,7 +40,10 @@ class Curriculum:
     def levels_for_update(self, state, key, num_envs: int):
         raise NotImplementedError
 
-    def observe(self, state, levels, outcome):
+    def takes_gradient(self, state):
+        return True
+
+    def observe(self, state, levels, stats):
         return state
 
     def diagnostics(self, state) -> dict:
@@ -43,3 +54,7 @@ class Curriculum:
 
     def sample_levels(self, key, count: int):
         return jax.vmap(self.env.sample_level, (0, None))(jax.random.split(key, count), self.env_params)
+
+    def sample_solvable_levels(self, key, count: int):
+        """Solvable levels only, by the vectorised redraw of `sfl sample-levels --solvable-only`."""
+        return generate._sampler(self.env, self.env_params, True)(key, jnp.int32(0), count)[0]

@@ -1,9 +1,10 @@
 """Level scores: learnability p(1-p) and the variants the paper studies, from success rates (SPEC §1),
 and the regret approximations MaxMC, PVL and L1 value loss from a rollout (SPEC §2).
 
-Every learnability-family score is 0 at p = 0 and p = 1; a level with no completed episode has no success
-rate and scores 0; multi-agent levels sum the per-agent scores. Regret scores average over agents and are
--inf on a level without a completed episode.
+Every learnability-family score is 0 at p = 0 and p = 1 (`perfect_regret`, 1 − p, is the Perfect Regret
+oracle's score, not one of them); a level with no completed episode has no success rate and scores 0;
+multi-agent levels sum the per-agent scores. Regret scores average over agents and are -inf on a level
+without a completed episode.
 """
 
 from __future__ import annotations
@@ -35,11 +36,12 @@ SCORES = {
     "uniform": lambda p: _interior(p, jnp.ones_like(p)),
     "linear0": lambda p: _interior(p, 1 - p),
     "linear1": lambda p: _interior(p, p),
+    "perfect_regret": lambda p: 1 - p,
 }
 
 
 def get(name: str):
-    """The score function `name`: learnability, peak:P (0 < P < 1), uniform, linear0, linear1."""
+    """The score function `name`: learnability, peak:P (0 < P < 1), uniform, linear0, linear1, perfect_regret."""
     if name.startswith("peak:"):
         try:
             p_star = float(name.split(":", 1)[1])
@@ -138,3 +140,25 @@ def learnability_from_stats(stats: EpisodeStats, score_fn=learnability):
 
 
 REGRET_SCORES = ("maxmc", "pvl", "l1")
+
+
+def from_stats(name: str, stats: EpisodeStats, max_return):
+    """Score `name` (a regret score or any name `get` knows) of each env of a rollout, -inf on envs without
+    a completed episode (for buffer insertion, SPEC §2). `max_return` [B, A] is used by MaxMC only."""
+    if name == "maxmc":
+        return max_mc(stats, max_return)
+    if name == "pvl":
+        return pvl(stats)
+    if name == "l1":
+        return l1_value_loss(stats)
+    return jnp.where(stats.completed > 0, learnability_from_stats(stats, get(name)), -jnp.inf)
+
+
+def validate_name(name: str) -> None:
+    """Raise SflError unless `name` is a regret score or a success-rate score."""
+    if name in REGRET_SCORES:
+        return
+    if name not in SCORES and not name.startswith("peak:"):
+        raise SflError(f"unknown score {name!r}; choose one of: {', '.join(REGRET_SCORES)}, {', '.join(SCORES)}, "
+                       "peak:P")
+    get(name)

@@ -1,0 +1,12 @@
+"""Perfect Regret, the oracle of SPEC §1: the SFL procedure with score 1 − p (`sfl.score` =
+perfect_regret by default) on solvable levels only, both the scored candidates and the fresh part of
+every training batch."""
+
+from sfl_cli.curricula.sfl import SFL
+
+
+class PerfectRegret(SFL):
+    name = "perfect-regret"
+
+    def sample_levels(self, key, count: int):
+        return self.sample_solvable_levels(key, count)
