@@ -11,6 +11,9 @@ Hand-designed sets, from shared/levels/:
 Solvable evaluation sets, 10,000 levels, seed 0, each equal to
 `sfl sample-levels --env ENV -n 10000 --seed 0 --solvable-only`:
 - minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet.
+XLand evaluation set, 10,000 rulesets of the high-3m recipe, seed 0, equal to
+`sfl sample-levels --env xland -n 10000 --seed 0` (every ruleset counts as solvable):
+- xland-10k.parquet.
 """
 
 import argparse
@@ -26,6 +29,7 @@ from sfl_cli.envs.minigrid import parse_named_levels
 EVAL_SETS = {"minigrid-10k.parquet": "minigrid", "jaxnav-10k.parquet": "jaxnav",
              "jaxnav-multi-10k.parquet": "jaxnav-multi"}
 EVAL_N, EVAL_SEED = 10_000, 0
+XLAND_SET = "xland-10k.parquet"
 
 
 def build_minigrid_holdout(source: Path, output: Path) -> None:
@@ -53,6 +57,7 @@ def main() -> None:
     build_jaxnav_test_maps(args.shared / "levels" / "jaxnav_test_maps.json", args.out / "jaxnav_test_maps.parquet")
     for name, env_name in EVAL_SETS.items():
         generate.write_level_set(args.out / name, env_name, EVAL_N, EVAL_SEED, solvable_only=True, force=True)
+    generate.write_level_set(args.out / XLAND_SET, "xland", EVAL_N, EVAL_SEED, force=True)
     for path in sorted(args.out.glob("*.parquet")):
         print(path, len(levelsets.read(path)))
 

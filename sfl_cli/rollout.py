@@ -163,3 +163,47 @@ def episode_outcomes(env, params, policy, net_params, key, levels, initial_hidde
     (_, (successes, completed, _, total_return)), _ = jax.lax.scan(one_step, (rollout, zeros),
                                                                    jax.random.split(key_run, num_steps))
     return successes, completed, total_return / jnp.maximum(completed, 1)
+
+
+# --- evaluation: one episode per environment, run to completion ------------------------------------
+def complete_episodes(env, params, policy, net_params, keys, levels, initial_hidden, num_agents: int, max_steps: int):
+    """One episode on each of a batch of levels, without restarts: every env steps until all of them
+    have ended (or `max_steps`, the env's time limit), so nothing is rolled out past the last finish.
+
+    `keys` [B] are the episodes' own keys: each env draws its reset, its actions and its dynamics from
+    its key alone (the policy is applied per env under `vmap`), so an episode's outcome depends on its
+    key and level only, not on the batch it ran in. -> (arrived [B]: agents that reached their goal,
+    active [B]: the level's active agents, team return [B]: summed over active agents / active agents,
+    steps: the steps the batch ran)."""
+
+    def start_one(key, level):
+        key_reset, key_steps = jax.random.split(key)
+        obs, state = env.reset_to_level(key_reset, level, params)
+        return key_steps, obs, state
+
+    def step_one(t, key, level, state, obs, hidden, ended, arrived, total):
+        key_policy, key_env = jax.random.split(jax.random.fold_in(key, t))
+        batch_of_one = lambda tree: jax.tree.map(lambda x: x[None], tree)
+        hidden, action, _, _ = policy(net_params, hidden, batch_of_one(obs), jnp.full((1,), t == 0), key_policy)
+        obs, state, reward, done, info = env.step(key_env, state, jax.tree.map(lambda x: x[0], action), params)
+        agents = jnp.arange(num_agents) < env.active_agents(level)
+        reached = jnp.sum(info["success"].reshape(-1) & agents, dtype=jnp.int32)
+        total = total + jnp.where(ended, 0.0, jnp.sum(jnp.where(agents, reward.reshape(-1), 0.0)) / jnp.sum(agents))
+        arrived = jnp.where(done & ~ended, reached, arrived)
+        return state, obs, hidden, ended | done, arrived, total
+
+    keys, obs, state = jax.vmap(start_one)(keys, levels)
+    batch = keys.shape[0]
+    hidden = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), initial_hidden(1))
+    step_all = jax.vmap(step_one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    def body(loop):
+        t, state, obs, hidden, ended, arrived, total = loop
+        return (t + 1, *step_all(t, keys, levels, state, obs, hidden, ended, arrived, total))
+
+    loop = (jnp.int32(0), state, obs, hidden, jnp.zeros(batch, bool), jnp.zeros(batch, jnp.int32),
+            jnp.zeros(batch, jnp.float32))
+    steps, _, _, _, _, arrived, total = jax.lax.while_loop(
+        lambda loop: (loop[0] < max_steps) & ~jnp.all(loop[4]), body, loop)
+    active = jax.vmap(lambda level: jnp.sum(jnp.arange(num_agents) < env.active_agents(level)))(levels)
+    return arrived, active, total, steps

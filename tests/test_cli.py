@@ -20,12 +20,6 @@ def test_version_and_help(run_cli):
     assert code == 0 and "--solvable-only" in out and "--set" in out
 
 
-@pytest.mark.parametrize("command,issue", [("cvar", 6), ("dominate", 6), ("score-analysis", 7)])
-def test_unbuilt_commands_say_so(run_cli, command, issue):
-    code, out, err = run_cli(command, "--env", "jaxnav", "ckpt/")
-    assert code == 2 and out == "" and f"issue #{issue}" in err and "not built yet" in err
-
-
 def test_sample_levels_json_and_determinism(run_cli, tmp_path):
     first, second = tmp_path / "a.parquet", tmp_path / "b.parquet"
     code, out, _ = run_cli("sample-levels", "--env", "minigrid", "-n", 64, "--seed", 5, "--solvable-only",

@@ -12,6 +12,7 @@ REGISTRY = {
     "minigrid": "sfl_cli.envs.minigrid:MinigridMaze",
     "jaxnav": "sfl_cli.envs.jaxnav:JaxNav",
     "jaxnav-multi": "sfl_cli.envs.jaxnav:JaxNavMulti",
+    "xland": "sfl_cli.envs.xland:XLand",
 }
 
 

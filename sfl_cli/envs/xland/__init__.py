@@ -1,0 +1,131 @@
+"""XLand-Minigrid (SPEC §3.3): xminigrid's `XLand-MiniGrid-R4-13x13` behind the one env interface.
+
+A level is a ruleset (goal, rules, initial objects) in xminigrid's encoding; the dynamics are
+xminigrid's own. The four-room layout (door places and colours), the objects' places and the agent's
+pose are drawn by xminigrid at every reset from the reset key, so a level fixes the task, not the map.
+Observations are xminigrid's symbolic 5x5 view, uint8 [5, 5, 2] (tile, colour); image observations
+are off. Success = the goal is achieved. Every ruleset counts as solvable (SPEC §3.3).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pyarrow as pa
+import xminigrid
+from xminigrid.core.constants import NUM_ACTIONS
+from xminigrid.types import State, StepType, TimeStep
+
+from sfl_cli.envs import base
+from sfl_cli.envs.xland import generate, render
+from sfl_cli.envs.xland.level import (
+    GOAL_LEN,
+    RULE_LEN,
+    Level,
+    Params,
+    level_to_text,
+    validate,
+)
+from sfl_cli.errors import SflError
+
+__all__ = ["NUM_ACTIONS", "XMINIGRID_ENV", "Level", "Params", "State", "XLand", "level_to_text"]
+
+XMINIGRID_ENV = "XLand-MiniGrid-R4-13x13"
+VIEW = 5
+RENDER_KEY = 0  # the reset key of the initial grid that `render(level)` shows
+
+
+@functools.cache
+def xminigrid_env():
+    """xminigrid's environment and its default params (image observations off, 5x5 view)."""
+    env, env_params = xminigrid.make(XMINIGRID_ENV)
+    return env, env_params.replace(view_size=VIEW)
+
+
+def xminigrid_params(params: Params, ruleset: Level | None = None):
+    env_params = xminigrid_env()[1].replace(max_steps=params.max_steps)
+    return env_params if ruleset is None else env_params.replace(ruleset=ruleset)
+
+
+class XLand(base.Environment):
+    name = "xland"
+    num_agents = 1
+    num_actions = int(NUM_ACTIONS)  # forward, turn right, turn left, pick up, put down, toggle
+    Params = Params
+    Level = Level
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        xminigrid_env()  # import xminigrid's env module now: it makes jnp constants, which must not happen under a trace
+
+    # Stateless: two instances with the same params are interchangeable, so compiled functions cached
+    # per env (e.g. generate's sampler) are shared between them.
+    def __eq__(self, other):
+        return type(other) is type(self) and other.default_params == self.default_params
+
+    def __hash__(self):
+        return hash((type(self), self.default_params))
+
+    def sample_level(self, key, params):
+        return generate.sample_level(key, params)
+
+    def is_solvable(self, level, params):
+        return jnp.bool_(True)
+
+    def level_metrics(self, level, params):
+        return generate.metrics(level, params)
+
+    def mutate(self, key, level, params, n_edits):
+        raise SflError("ACCEL is not applicable to XLand: rulesets have no editor; use dr, plr or sfl")
+
+    def reset_to_level(self, key, level, params):
+        timestep = xminigrid_env()[0].reset(xminigrid_params(params, level), key)
+        return timestep.observation, timestep.state
+
+    def step(self, key, state, action, params):
+        del key  # xminigrid's steps are deterministic
+        env, _ = xminigrid_env()
+        current = TimeStep(state=state, step_type=StepType.MID, reward=jnp.float32(0.0),
+                           discount=jnp.float32(1.0), observation=None)
+        timestep = env.step(xminigrid_params(params), current, action)
+        success = timestep.discount == 0.0  # terminated: the goal was achieved
+        done = timestep.step_type == StepType.LAST
+        info = {"success": success, "timeout": done & ~success}
+        return timestep.observation, timestep.state, timestep.reward.astype(jnp.float32), done, info
+
+    def render(self, level_or_state, params):
+        """The grid of a state, or of a level's reset with key RENDER_KEY; uint8 [13·16, 13·16, 3]."""
+        state = level_or_state
+        if isinstance(level_or_state, Level):
+            _, state = self.reset_to_level(jax.random.PRNGKey(RENDER_KEY), level_or_state, params)
+        return render.render_grid(state.grid, state.agent.position, state.agent.direction)
+
+    def level_text(self, level, params) -> str:
+        """The ruleset in words (goal, rules, objects); `level` is one unbatched ruleset."""
+        return level_to_text(level)
+
+    def validate_params(self, params):
+        validate(params)
+
+    # --- Arrow: flat uint8 lists, row-major, zero-padded to the recipe's shapes -------------------
+    def level_columns(self):
+        return ["goal", "rules", "init_tiles"]
+
+    def levels_to_columns(self, levels):
+        return {
+            "goal": base.list_column(np.asarray(levels.goal, dtype=np.uint8), pa.uint8()),
+            "rules": base.list_column(np.asarray(levels.rules, dtype=np.uint8), pa.uint8()),
+            "init_tiles": base.list_column(np.asarray(levels.init_tiles, dtype=np.uint8), pa.uint8()),
+        }
+
+    def levels_from_columns(self, table, params):
+        rules = base.read_list_column(table, "rules", params.max_rules * RULE_LEN, np.uint8)
+        tiles = base.read_list_column(table, "init_tiles", params.max_init_tiles * 2, np.uint8)
+        return Level(
+            goal=base.read_list_column(table, "goal", GOAL_LEN, np.uint8),
+            rules=rules.reshape(-1, params.max_rules, RULE_LEN),
+            init_tiles=tiles.reshape(-1, params.max_init_tiles, 2),
+        )

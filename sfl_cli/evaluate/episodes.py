@@ -1,0 +1,88 @@
+"""E independent episodes of a trained policy on each level of a set, a chunk of levels at a time.
+
+Every episode has its own key, `fold_in(fold_in(pass_key, level_id), episode)`, and its outcome
+depends on that key and its level only (`rollout.complete_episodes`), so a level's result is the
+same whichever chunk, subset or batch size it is evaluated in: pass B of the worst 10% can later be
+extended to the worst 50% by evaluating only the new levels, and cached results stay valid.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sfl_cli import rollout
+from sfl_cli.agents import policy as policies
+
+ACTORS_PER_CHUNK = 4096  # actors (episode copies × agents) stepped together in one compiled call
+EVALUATION_STREAM = 0x5E7  # evaluation keys never coincide with a training seed's stream
+PASSES = {"A": 1, "B": 2, "test": 3}
+
+
+def pass_key(seed: int, pass_name: str) -> jax.Array:
+    """The key of one evaluation pass of training seed `seed`; passes A and B are independent."""
+    base = jax.random.fold_in(jax.random.PRNGKey(seed), EVALUATION_STREAM)
+    return jax.random.fold_in(base, PASSES[pass_name])
+
+
+def num_agents_of(env_params) -> int:
+    """Agent slots of the env's levels (JaxNav test maps pad them; `active_agents` says how many act)."""
+    return int(getattr(env_params, "num_agents", 1))
+
+
+def chunk_size(count: int, episodes: int, num_agents: int) -> int:
+    """Levels per compiled call: at most ACTORS_PER_CHUNK actors, and chunks of equal size, so the last
+    one is hardly padded; a set smaller than one chunk is padded up to the next power of two (a few
+    shapes then serve every small subset)."""
+    largest = max(1, ACTORS_PER_CHUNK // (episodes * num_agents))
+    if count <= largest:
+        return min(largest, 1 << max(count - 1, 0).bit_length())
+    return -(-count // -(-count // largest))
+
+
+@functools.cache
+def _chunk_fn(module, env_name: str, env_params, episodes: int):
+    """One jitted function per (network, env, params, episodes), shared by every run with that network;
+    jit compiles it once per chunk shape."""
+    from sfl_cli import envs
+
+    env = envs.make(env_name)
+    agents = num_agents_of(env_params)
+    acting = policies.make_policy(env, module, agents)
+    hidden = lambda batch: module.initial_hidden(batch * agents)
+
+    def run(net_params, key, levels, level_ids):
+        level_keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
+        keys = jax.vmap(lambda k: jax.vmap(jax.random.fold_in, (None, 0))(k, jnp.arange(episodes)))(level_keys)
+        keys = keys.reshape((-1,) + keys.shape[2:])
+        copies = jax.tree.map(lambda x: jnp.repeat(x, episodes, axis=0), levels)
+        arrived, active, returns, _ = rollout.complete_episodes(env, env_params, acting, net_params, keys, copies,
+                                                                hidden, agents, env_params.max_steps)
+        return arrived.reshape(-1, episodes), active.reshape(-1, episodes)[:, 0], returns.reshape(-1, episodes)
+
+    return jax.jit(run)
+
+
+def evaluate_levels(module, net_params, env_name: str, env_params, levels, level_ids, key, episodes: int,
+                    on_chunk=None):
+    """Success (mean over episodes of the fraction of active agents that arrived) and mean team return
+    per level of `levels` with policy `module`(`net_params`) -> (success [N], mean_return [N]), float64
+    numpy. `on_chunk(levels_done)` after each compiled call."""
+    level_ids = np.asarray(level_ids, np.uint32)
+    count = len(level_ids)
+    size = chunk_size(count, episodes, num_agents_of(env_params))
+    run = _chunk_fn(module, env_name, env_params, episodes)
+    success, returns = np.zeros(count), np.zeros(count)
+    for start in range(0, count, size):
+        rows = np.minimum(np.arange(start, start + size), count - 1)  # the last chunk padded with its last level
+        chunk = jax.tree.map(lambda x, rows=rows: np.asarray(x)[rows], levels)
+        arrived, active, chunk_returns = jax.device_get(run(net_params, key, chunk, level_ids[rows]))
+        real = min(start + size, count) - start
+        success[start:start + real] = (arrived / active[:, None]).mean(axis=1)[:real]
+        returns[start:start + real] = chunk_returns.astype(np.float64).mean(axis=1)[:real]
+        if on_chunk is not None:
+            on_chunk(start + real)
+    return success, returns

@@ -1,0 +1,75 @@
+"""Hand-designed test levels (SPEC §5): success and mean return on each named level, E episodes each.
+
+Named sets: `holdout` (Minigrid's hold-out mazes), `single` and `multi` (JaxNav's single- and
+multi-robot maps; either serves a `jaxnav` or a `jaxnav-multi` policy, since every robot is an actor
+of one shared network), read through `train.load_test_set`; or the path of a level set of the run's
+env (levels named by its `name` column, else by level_id). JaxNav maps pad their robots to a common
+count: success and return are over each map's active robots.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sfl_cli import levelsets, train
+from sfl_cli.errors import SflError
+from sfl_cli.evaluate import episodes as episode_runner
+from sfl_cli.evaluate.cvar import over_seeds
+
+NAMED = {"minigrid": {"holdout": "minigrid"},
+         "jaxnav": {"single": "jaxnav", "multi": "jaxnav-multi"},
+         "jaxnav-multi": {"single": "jaxnav", "multi": "jaxnav-multi"}}
+DEFAULT = {"minigrid": "holdout", "jaxnav": "single", "jaxnav-multi": "multi"}
+
+
+def load(env_name: str, name: str | None) -> tuple[str, train.TestSet]:
+    """-> (the set's name, its levels) for a run of `env_name`; `name` None is the env's standard set."""
+    named = NAMED.get(env_name, {})
+    name = name or DEFAULT.get(env_name)
+    if name is None:
+        raise SflError(f"{env_name} has no standard test set; give --test-set with a level-set file")
+    if name in named:
+        return name, train.load_test_set(named[name])
+    path = Path(name)
+    if path.suffix != ".parquet" and not path.exists():
+        choices = ", ".join(named) or "none"
+        raise SflError(f"unknown test set {name!r} for {env_name}; choose one of: {choices}, or give a level-set file")
+    level_set = levelsets.read(path)
+    if level_set.env_name != env_name:
+        raise SflError(f"{path} holds {level_set.env_name} levels, but the run is a {env_name} run")
+    if len(level_set) == 0:
+        raise SflError(f"{path} holds no levels")
+    names = ([str(n) for n in level_set.column("name")] if "name" in level_set.table.column_names
+             else [f"level {i}" for i in level_set.column("level_id")])
+    env = level_set.env
+    return str(path), train.TestSet(names=names, env=env, env_params=level_set.params,
+                                    num_agents=episode_runner.num_agents_of(level_set.params), levels=level_set.levels,
+                                    active=None)
+
+
+def evaluate(runs, test_set_name: str, test_set: train.TestSet, episodes: int, track=None) -> dict:
+    """-> {"test_set", "episodes", "levels": names, "runs": [{"run", "env", "method", "seeds",
+    "mean_success", "levels": [{"name", "success", "mean_return"}]}]} (each statistic {"mean", "se",
+    "per_seed"} over seeds)."""
+    count = len(test_set.names)
+    ids = np.arange(count)
+    report = {"test_set": test_set_name, "episodes": episodes, "levels": list(test_set.names), "runs": []}
+    for run in runs:
+        success, returns = [], []
+        for seed in run.seeds:
+            advance = track(f"{run.label} seed {seed} on {test_set_name}", count) if track else None
+            seed_success, seed_returns = episode_runner.evaluate_levels(
+                run.trained.trainer.module, run.trained.params[seed], test_set.env.name, test_set.env_params, test_set.levels,
+                ids, episode_runner.pass_key(seed, "test"), episodes, advance)
+            success.append(seed_success)
+            returns.append(seed_returns)
+        success, returns = np.array(success), np.array(returns)
+        report["runs"].append({
+            "run": run.label, "env": run.env_name, "method": run.trained.method, "seeds": run.seeds,
+            "mean_success": over_seeds(success.mean(axis=1)),
+            "levels": [{"name": name, "success": over_seeds(success[:, i]), "mean_return": over_seeds(returns[:, i])}
+                       for i, name in enumerate(test_set.names)],
+        })
+    return report
