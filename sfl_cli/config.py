@@ -57,16 +57,17 @@ PAPER_TABLE = {
                      "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
     "minigrid": {"plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
 }
-# Not the paper's setting: small enough to run on a 2-core CPU in minutes. Tuned to learn visibly on
-# easy Minigrid mazes; the JaxNav rows do not learn visibly yet in their 60 updates (to tune).
+# Not the paper's setting: small enough to run on a 2-core CPU in minutes, on easier levels (Minigrid 25
+# walls, JaxNav fill 0.3 as in the paper's easy-level analysis), with a larger step size (JaxNav: lr 1e-3,
+# clip 0.2) so that learning shows within the run.
 CPU = {
     "minigrid": {"env.params.n_walls": 25, "ppo.num_envs": 32, "ppo.num_steps": 128, "ppo.updates": 60,
                  "network.lstm_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000, "sfl.refresh_every": 10,
                  "sfl.buffer_size": 64, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 10},
-    "jaxnav": {"ppo.num_envs": 32, "ppo.num_steps": 128, "ppo.updates": 60, "network.hidden_size": 64,
-               "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000,
-               "sfl.refresh_every": 10, "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256,
-               "eval.every": 10},
+    "jaxnav": {"env.params.fill": 0.3, "ppo.num_envs": 32, "ppo.num_steps": 256, "ppo.updates": 400,
+               "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "network.hidden_size": 64, "network.gru_size": 64,
+               "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 500, "sfl.refresh_every": 25,
+               "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 25},
 }
 CPU["jaxnav-multi"] = {**CPU["jaxnav"], "ppo.num_envs": 16}
 # PLR scores a level only from completed episodes (SPEC §2): like the published num_steps, the cpu

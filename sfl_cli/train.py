@@ -37,16 +37,54 @@ class SeedState:
     key: jax.Array
 
 
+def _mesh(axis: str):
+    return jax.sharding.Mesh(np.array(jax.devices()), (axis,))
+
+
 def shard_seeds(states):
     """Spread the seed axis over every visible device (jit then runs each device's seeds there), when
-    the seeds divide evenly; otherwise leave the states where they are."""
+    the seeds divide evenly; otherwise leave the states where they are (see `env_batch_sharding`)."""
     devices = jax.devices()
     seeds = jax.tree.leaves(states)[0].shape[0]
     if len(devices) == 1 or seeds % len(devices):
         return states
-    mesh = jax.sharding.Mesh(np.array(devices), ("seeds",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seeds"))
-    return jax.device_put(states, sharding)
+    return jax.device_put(states, jax.sharding.NamedSharding(_mesh("seeds"), jax.sharding.PartitionSpec("seeds")))
+
+
+def env_batch_sharding(config: dict):
+    """When the seeds do not divide over the visible devices (one seed on two GPUs, say), each seed's
+    environment batch is split across them instead: the levels of every update carry this sharding
+    constraint and XLA partitions the rollout and the PPO step along the env axis (gradients all-reduced).
+    None when there is one device, the seeds divide, or the batch does not."""
+    devices = len(jax.devices())
+    if devices == 1 or config["seeds"] % devices == 0 or config["ppo"]["num_envs"] % devices:
+        return None
+    return jax.sharding.NamedSharding(_mesh("envs"), jax.sharding.PartitionSpec("envs"))
+
+
+def sharding_mode(config: dict) -> str:
+    """What spreads over the devices: "seeds", "envs" (see above) or "none"."""
+    devices = len(jax.devices())
+    if devices > 1 and config["seeds"] % devices == 0:
+        return "seeds"
+    return "none" if env_batch_sharding(config) is None else "envs"
+
+
+def constrain(levels, sharding):
+    return levels if sharding is None else jax.lax.with_sharding_constraint(levels, sharding)
+
+
+def agent_advantages(trajectory: rollout.Trajectory, final: rollout.RolloutState, last_value, gamma, lam):
+    """GAE per agent of a rollout, bootstrapped from `last_value` (V after the last step) ->
+    (agent_done, advantages, targets), each [T, B, A]. A robot that finishes before the episode ends is
+    done for its own return (no bootstrap past it)."""
+    steps, batch, agents = trajectory.values.shape
+    next_masks = jnp.concatenate([trajectory.masks[1:], ~final.finished[None]])
+    agent_done = trajectory.dones[..., None] | (trajectory.masks & ~next_masks)
+    flat = lambda x: x.reshape(steps, batch * agents)
+    advantages, targets = ppo.gae(flat(trajectory.rewards), flat(trajectory.values), flat(agent_done),
+                                  last_value.reshape(-1), gamma, lam)
+    return agent_done, advantages.reshape(steps, batch, agents), targets.reshape(steps, batch, agents)
 
 
 def seed_keys(config: dict) -> jax.Array:
@@ -59,6 +97,7 @@ class Trainer:
         self.config = config
         self.env = envs.make(config["env"]["name"], **config["env"]["params"])
         self.env_params = self.env.default_params
+        self.env_sharding = env_batch_sharding(config)
         self.num_agents = self.env.num_agents
         self.module, self._initial_hidden = networks.make_network(self.env.name, **config["network"])
         self.policy = policy.make_policy(self.env, self.module, self.num_agents)
@@ -92,6 +131,8 @@ class Trainer:
         resets = jnp.ones((1, self.num_agents), bool)
         params = self.module.init(key_net, self.initial_hidden(1), actor_obs, resets)
         train_state = TrainState.create(apply_fn=self.module.apply, params=params, tx=self.tx)
+        # A strongly typed step: a checkpoint restores it as int32, and a weak type would recompile on resume.
+        train_state = train_state.replace(step=jnp.int32(0))
         return SeedState(train_state=train_state, curriculum=self.curriculum.init(key_curriculum), key=key)
 
     def _update_one(self, state: SeedState):
@@ -100,13 +141,13 @@ class Trainer:
         key, key_levels, key_begin, key_collect, key_value, key_ppo = jax.random.split(state.key, 6)
         params = state.train_state.params
         levels, curriculum_state = self.curriculum.levels_for_update(state.curriculum, key_levels, num_envs)
+        levels = constrain(levels, self.env_sharding)
         start = rollout.begin(self.env, self.env_params, key_begin, levels, self.initial_hidden, agents)
         final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_collect, start, num_steps)
         _, _, _, last_value = self.policy(params, final.hidden, final.obs, final.resets, key_value)
 
-        # A robot that finishes before the episode ends is done for its own return (no bootstrap past it).
-        next_masks = jnp.concatenate([trajectory.masks[1:], ~final.finished[None]])
-        agent_done = trajectory.dones[..., None] | (trajectory.masks & ~next_masks)
+        agent_done, advantages, targets = agent_advantages(trajectory, final, last_value, settings["gamma"],
+                                                           settings["gae_lambda"])
         actors = lambda x: x.reshape((num_steps, num_envs * agents) + x.shape[3:])
         transitions = ppo.Transition(
             obs=jax.tree.map(actors, trajectory.obs) if self.env.agent_axis else trajectory.obs,
@@ -115,17 +156,14 @@ class Trainer:
             reward=actors(trajectory.rewards), done=actors(agent_done),
             reset=jnp.repeat(trajectory.resets, agents, axis=1), mask=actors(trajectory.masks).astype(jnp.float32),
         )
-        advantages, targets = ppo.gae(transitions.reward, transitions.value, transitions.done,
-                                      last_value.reshape(-1), settings["gamma"], settings["gae_lambda"])
-        train_state, losses = ppo.update(key_ppo, state.train_state, start.hidden, transitions, advantages, targets,
-                                         settings["epochs"], settings["minibatches"], settings["clip_eps"],
-                                         settings["vf_coef"], settings["ent_coef"])
+        train_state, losses = ppo.update(key_ppo, state.train_state, start.hidden, transitions, actors(advantages),
+                                         actors(targets), settings["epochs"], settings["minibatches"],
+                                         settings["clip_eps"], settings["vf_coef"], settings["ent_coef"])
         gradient = self.curriculum.takes_gradient(curriculum_state)
         if gradient is not True:  # a traced choice per seed (robust methods): keep the old state where False
             train_state = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), train_state, state.train_state)
         if self.curriculum.observes_rollout:
-            stats = scores.episode_stats(trajectory.values, advantages.reshape(num_steps, num_envs, agents),
-                                         trajectory.rewards, trajectory.dones, trajectory.masks, trajectory.success)
+            stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones, trajectory.masks, trajectory.success)
             curriculum_state = self.curriculum.observe(curriculum_state, levels, stats)
         metrics = {**losses, **self._rollout_metrics(trajectory, levels), **self.curriculum.diagnostics(curriculum_state)}
         return SeedState(train_state=train_state, curriculum=curriculum_state, key=key), metrics
@@ -188,6 +226,7 @@ class Trainer:
 
             def one(args):
                 chunk, chunk_key = args
+                chunk = constrain(chunk, self.env_sharding if batch % len(jax.devices()) == 0 else None)
                 successes, completed, _ = self.outcomes(params, chunk_key, chunk, settings["rollout_steps"],
                                                         settings["max_episodes"])
                 return successes, completed
@@ -277,6 +316,7 @@ def trainer_for(config: dict) -> Trainer:
     import json
 
     compiled = {k: v for k, v in config.items() if k not in ("seed", "seeds", "run")}
+    compiled["shard_envs"] = env_batch_sharding(config) is not None
     compiled["eval"] = {k: v for k, v in config["eval"].items() if k != "every"}
     key = json.dumps(compiled, sort_keys=True)
     if key not in _TRAINERS:
@@ -310,7 +350,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     eval_every, checkpoint_every = config["eval"]["every"], config["run"]["checkpoint_every"]
     started = time.perf_counter()
     status = {"updates_done": update, "updates_total": total, "state": "running",
-              "devices": [str(device) for device in jax.devices()]}
+              "devices": [str(device) for device in jax.devices()], "sharding": sharding_mode(config)}
 
     def save(state_name: str):
         status.update(updates_done=update, state=state_name, elapsed_seconds=time.perf_counter() - started)

@@ -74,22 +74,26 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_two_devices_equal_one(tmp_path):
-    """The seeds of a run spread over two (forced host) devices give the one-device result."""
+    """On two (forced host) devices, two seeds spread one per device, and three seeds (which do not divide)
+    split each seed's env batch across both: either way the one-device result."""
     config = tiny("minigrid", "dr", seeds=2)
     runs.create(tmp_path / "one", config)
     train.run(config, tmp_path / "one", log=lambda text: None)
-    sets = tiny_cli_sets("minigrid")
     environment = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    result = subprocess.run([Path(sys.executable).parent / "sfl", "train", "--env", "minigrid", "--method", "dr",
-                             "--preset", "cpu", *sets, "--seeds", "2", "--out", tmp_path / "two"],
-                            capture_output=True, text=True, env=environment)
-    assert result.returncode == 0, result.stderr
-    assert len(json.loads((tmp_path / "two" / "status.json").read_text())["devices"]) == 2
-    for seed in (0, 1):
-        for x, y in zip(jax.tree.leaves(final_params(tmp_path / "one", config, seed)),
-                        jax.tree.leaves(final_params(tmp_path / "two", config, seed))):
-            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
-
+    command = [Path(sys.executable).parent / "sfl", "train", "--env", "minigrid", "--method", "dr", "--preset", "cpu",
+               *tiny_cli_sets("minigrid")]
+    children = {seeds: subprocess.Popen([*command, "--seeds", str(seeds), "--out", tmp_path / f"seeds-{seeds}"],
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environment)
+                for seeds in (2, 3)}  # the two compile at once
+    for seeds, mode in ((2, "seeds"), (3, "envs")):
+        _, stderr = children[seeds].communicate()
+        assert children[seeds].returncode == 0, stderr
+        status = json.loads((tmp_path / f"seeds-{seeds}" / "status.json").read_text())
+        assert len(status["devices"]) == 2 and status["sharding"] == mode
+        for seed in (0, 1):
+            for x, y in zip(jax.tree.leaves(final_params(tmp_path / "one", config, seed)),
+                            jax.tree.leaves(final_params(tmp_path / f"seeds-{seeds}", config, seed))):
+                np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
 
 
 def test_cli_train_and_info(run_cli, tmp_path):

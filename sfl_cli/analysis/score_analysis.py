@@ -26,7 +26,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from sfl_cli import atomic, levelsets, rollout, runs, train
-from sfl_cli.agents import ppo
 from sfl_cli.curricula import scores
 from sfl_cli.errors import SflError
 
@@ -187,18 +186,6 @@ def level_summary(stats: scores.EpisodeStats, values, masks, copies: int) -> dic
             "scored_copies": scored_copies, "value_std": jnp.where(active > 0, jnp.sqrt(variance), jnp.nan)}
 
 
-def _advantages(trajectory: rollout.Trajectory, final: rollout.RolloutState, last_value, gamma, lam):
-    """GAE per actor as the trainer computes it (Trainer._update_one): bootstrapped from V after the last
-    step; a robot that finishes before its episode ends does not bootstrap past it. -> [T, B, A]"""
-    steps, batch, agents = trajectory.values.shape
-    next_masks = jnp.concatenate([trajectory.masks[1:], ~final.finished[None]])
-    agent_done = trajectory.dones[..., None] | (trajectory.masks & ~next_masks)
-    flat = lambda x: x.reshape(steps, batch * agents)
-    advantages, _ = ppo.gae(flat(trajectory.rewards), flat(trajectory.values), flat(agent_done),
-                            last_value.reshape(-1), gamma, lam)
-    return advantages.reshape(steps, batch, agents)
-
-
 @functools.cache
 def _scorer(trainer, copies: int, num_steps: int):
     """jit: `level_summary` of a chunk of levels (compiled once per chunk shape)."""
@@ -211,7 +198,7 @@ def _scorer(trainer, copies: int, num_steps: int):
         start = rollout.begin(env, env_params, key_begin, repeated, trainer.initial_hidden, agents)
         final, trajectory = rollout.collect(env, env_params, trainer.policy, params, key_collect, start, num_steps)
         _, _, _, last_value = trainer.policy(params, final.hidden, final.obs, final.resets, key_value)
-        advantages = _advantages(trajectory, final, last_value, gamma, lam)
+        _, advantages, _ = train.agent_advantages(trajectory, final, last_value, gamma, lam)
         stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones,
                                      trajectory.masks, trajectory.success)
         return level_summary(stats, trajectory.values, trajectory.masks, copies)
