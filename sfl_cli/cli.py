@@ -228,12 +228,20 @@ def train(
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/ENV-METHOD-TIMESTAMP)."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory after a kill."),
     as_json: bool = typer.Option(False, "--json", help="Print the final status as JSON on stdout."),
+    multi_host: bool = typer.Option(False, "--distributed", help="Join a multi-host run (jax.distributed): run the "
+                                    "same command on every host, with --out on a shared filesystem. The coordinator "
+                                    "is found on SLURM, Open MPI, Kubernetes and Cloud TPU; elsewhere set "
+                                    "JAX_COORDINATOR_ADDRESS=HOST:PORT, SFL_NUM_PROCESSES and SFL_PROCESS_ID."),
 ):
     """Train PPO on a curriculum; writes a run directory that every evaluation command reads."""
     import time
 
-    from sfl_cli import config as configuration, runs, train as training
+    from sfl_cli import config as configuration, distributed, runs, train as training
 
+    if multi_host:
+        if out is None and resume is None:
+            raise SflError("--distributed needs --out DIR (or --resume DIR) on a filesystem every host shares")
+        distributed.initialize()
     if resume is not None:
         config = runs.read_config(resume)
         config.pop("versions", None)
@@ -254,7 +262,8 @@ def train(
             overrides["run.time_budget"] = time_budget
         config = configuration.resolve(env, method, preset, config_file, overrides)
         run_dir = out or Path("runs") / f"{env}-{method}-{time.strftime('%Y%m%d-%H%M%S')}"
-        runs.create(run_dir, config)
+        if distributed.is_writer():
+            runs.create(run_dir, config)
     stderr.print(f"training {config['env']['name']} with {config['method']} ({config['preset']} preset, "
                  f"{config['seeds']} seed(s)) into {run_dir}; compiling ...", highlight=False)
     with Progress(TextColumn("update {task.completed}/{task.total}"), BarColumn(), TextColumn("{task.fields[info]}"),
@@ -270,6 +279,8 @@ def train(
 
         status = training.run(config, run_dir, resume=resume is not None, on_update=on_update,
                               log=lambda text: stderr.print(text, highlight=False))
+    if not distributed.is_writer():
+        return
     if as_json:
         print_json({"run": str(run_dir), **status})
     else:

@@ -21,7 +21,7 @@ import numpy as np
 from flax import struct
 from flax.training.train_state import TrainState
 
-from sfl_cli import curricula, envs, levelsets, rollout
+from sfl_cli import curricula, distributed, envs, levelsets, rollout
 from sfl_cli.agents import networks, policy, ppo
 from sfl_cli.curricula import scores
 
@@ -354,9 +354,12 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
 
     def save(state_name: str):
         status.update(updates_done=update, state=state_name, elapsed_seconds=time.perf_counter() - started)
-        runs.save_checkpoint(run_dir, states, update)
+        host_states = distributed.to_host(states)  # every host takes part; host 0 writes
+        if not distributed.is_writer():
+            return
+        runs.save_checkpoint(run_dir, host_states, update)
         for index, seed in enumerate(seeds):
-            runs.save_params(run_dir, seed, jax.tree.map(lambda x: x[index], states.train_state.params))
+            runs.save_params(run_dir, seed, jax.tree.map(lambda x: x[index], host_states.train_state.params))
         runs.write_metrics(run_dir, rows)
         runs.write_json(run_dir / runs.STATUS, status)
 
@@ -369,11 +372,11 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
         tick = time.perf_counter()
         states, metrics = jax.block_until_ready(trainer.update(states))
         timings["time_update"] = time.perf_counter() - tick
-        metrics = jax.tree.map(np.asarray, metrics)
+        metrics = distributed.to_host(metrics)
         test = None
         if eval_every and trainer.test_set is not None and (update + 1) % eval_every == 0:
             tick = time.perf_counter()
-            test = np.asarray(trainer.evaluate_test_set(states))
+            test = distributed.to_host(trainer.evaluate_test_set(states))
             timings["time_eval"] = time.perf_counter() - tick
         steps = env_steps_per_update(config)
         for index, seed in enumerate(seeds):
@@ -391,7 +394,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                 f"{per_update * total / 3600:.1f} h on this CPU (try --preset cpu)")
         if on_update is not None:
             on_update(update, total, rows[-len(seeds)])
-        out_of_time = budget is not None and time.perf_counter() - started >= budget
+        out_of_time = distributed.agree(budget is not None and time.perf_counter() - started >= budget)
         if update % checkpoint_every == 0 or update == total or out_of_time:
             save("running")
         if out_of_time:
@@ -399,8 +402,9 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
             break
     finished = update >= total
     save("finished" if finished else "stopped")
-    for index, seed in enumerate(seeds):
-        buffer = trainer.curriculum.buffer(jax.tree.map(lambda x: np.asarray(x[index]), states.curriculum))
+    host_curricula = distributed.to_host(states.curriculum)
+    for index, seed in enumerate(seeds if distributed.is_writer() else []):
+        buffer = trainer.curriculum.buffer(jax.tree.map(lambda x: x[index], host_curricula))
         if buffer is not None:
             levels, columns = buffer
             levelsets.write(run_dir / f"buffer-seed-{seed}.parquet", trainer.env.name, levels,

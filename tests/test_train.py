@@ -2,6 +2,7 @@
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -73,26 +74,39 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(tmp_path):
     assert [r["loss"] for r in parts] == [r["loss"] for r in whole]
 
 
-def test_two_devices_equal_one(tmp_path):
-    """On two (forced host) devices, two seeds spread one per device, and three seeds (which do not divide)
-    split each seed's env batch across both: either way the one-device result."""
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("localhost", 0))
+        return probe.getsockname()[1]
+
+
+def test_devices_and_hosts_equal_one_device(tmp_path):
+    """On two (forced host) devices two seeds spread one per device; on two processes joined by
+    jax.distributed (one device each) one seed, which cannot spread, splits its env batch across the hosts.
+    Both give the one-device result, and only host 0 writes and prints."""
     config = tiny("minigrid", "dr", seeds=2)
     runs.create(tmp_path / "one", config)
     train.run(config, tmp_path / "one", log=lambda text: None)
-    environment = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     command = [Path(sys.executable).parent / "sfl", "train", "--env", "minigrid", "--method", "dr", "--preset", "cpu",
                *tiny_cli_sets("minigrid")]
-    children = {seeds: subprocess.Popen([*command, "--seeds", str(seeds), "--out", tmp_path / f"seeds-{seeds}"],
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environment)
-                for seeds in (2, 3)}  # the two compile at once
-    for seeds, mode in ((2, "seeds"), (3, "envs")):
-        _, stderr = children[seeds].communicate()
-        assert children[seeds].returncode == 0, stderr
-        status = json.loads((tmp_path / f"seeds-{seeds}" / "status.json").read_text())
-        assert len(status["devices"]) == 2 and status["sharding"] == mode
-        for seed in (0, 1):
+    devices = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    hosts = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"localhost:{_free_port()}",
+             "SFL_NUM_PROCESSES": "2"}
+    launch = lambda args, environment: subprocess.Popen([*command, *args], stdout=subprocess.PIPE,
+                                                        stderr=subprocess.PIPE, text=True, env=environment)
+    children = [launch(["--seeds", "2", "--out", tmp_path / "seeds"], devices),
+                *[launch(["--seeds", "1", "--out", tmp_path / "hosts", "--distributed", "--json"],
+                         {**hosts, "SFL_PROCESS_ID": str(index)}) for index in (0, 1)]]  # all compile at once
+    outputs = [child.communicate() for child in children]
+    for child, (_, stderr) in zip(children, outputs):
+        assert child.returncode == 0, stderr
+    assert json.loads(outputs[1][0])["state"] == "finished" and outputs[2][0] == ""  # host 1 prints nothing
+    for name, mode, seeds in (("seeds", "seeds", (0, 1)), ("hosts", "envs", (0,))):
+        status = json.loads((tmp_path / name / "status.json").read_text())
+        assert len(status["devices"]) == 2 and status["sharding"] == mode, name
+        for seed in seeds:
             for x, y in zip(jax.tree.leaves(final_params(tmp_path / "one", config, seed)),
-                            jax.tree.leaves(final_params(tmp_path / f"seeds-{seeds}", config, seed))):
+                            jax.tree.leaves(final_params(tmp_path / name, config, seed))):
                 np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
 
 
