@@ -514,10 +514,7 @@ def cvar(
     with progress_bar() as progress:
         report, tables = risk.evaluate(runs, level_set, chosen, episodes, _evaluation_progress(progress))
     report = _json_safe(report)
-    if plot is not None:
-        from sfl_cli.plotting import evaluation
-
-        evaluation.cvar_figure(report, plot)
+    _draw_evaluation("cvar_figure", report, plot)
     if out is not None:
         out.mkdir(exist_ok=True)
         atomic.write_bytes(out / "cvar.json", (json.dumps(report, indent=2) + "\n").encode())
@@ -589,11 +586,7 @@ def dominate(
                  highlight=False, soft_wrap=True)
     with progress_bar() as progress:
         report = domination.compare(runs, level_set, episodes, _evaluation_progress(progress))
-    if plot is not None:
-        from sfl_cli.plotting import evaluation
-
-        evaluation.domination_figure(report, plot)
-        stderr.print(f"wrote {plot}", highlight=False)
+    _draw_evaluation("domination_figure", report, plot)
     if as_json:
         print_json(report)
         return
@@ -604,6 +597,16 @@ def dominate(
     for comparison in report["comparisons"]:
         table.add_row(comparison["run"], *[f"{comparison[key]:.1%}" for key in ("better", "equal", "worse")])
     stdout.print(table)
+
+
+def _draw_evaluation(figure: str, report: dict, plot: Optional[Path]) -> None:
+    """Draw `report` with sfl_cli.plotting.evaluation.<figure> into `plot`, if one was asked for."""
+    if plot is None:
+        return
+    from sfl_cli.plotting import evaluation
+
+    getattr(evaluation, figure)(report, plot)
+    stderr.print(f"wrote {plot}", highlight=False)
 
 
 @app.command("eval")
@@ -630,11 +633,7 @@ def evaluate_test_set(
     name, levels = testsets.load(inputs.common_env(runs), test_set)
     with progress_bar() as progress:
         report = _json_safe(testsets.evaluate(runs, name, levels, episodes, _evaluation_progress(progress)))
-    if plot is not None:
-        from sfl_cli.plotting import evaluation
-
-        evaluation.hand_designed_figure(report, plot)
-        stderr.print(f"wrote {plot}", highlight=False)
+    _draw_evaluation("hand_designed_figure", report, plot)
     if as_json:
         print_json(report)
         return
