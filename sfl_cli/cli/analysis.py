@@ -1,0 +1,124 @@
+"""sfl score-analysis: regret approximations against success (SPEC §6, §7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.table import Table
+
+from sfl_cli.cli.common import app, print_json, progress_bar, stderr, stdout
+from sfl_cli.errors import SflError
+
+
+@app.command("score-analysis")
+def score_analysis(
+    run_dirs: List[Path] = typer.Argument(..., metavar="RUN...", help="A run directory written by `sfl train` "
+                                          "(with --buffers: one or more)."),
+    buffers: bool = typer.Option(False, "--buffers", help="Buffer analysis (paper Table 7) of every RUN from its "
+                                 "metrics: mean and median learnability and success of the levels its curriculum "
+                                 "trains on, averaged over training, mean ± std over seeds. Uses --out, --json, --plot."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Trained seed of RUN to analyse (default: its first)."),
+    levels: Optional[Path] = typer.Option(None, "--levels", help="Score this level set instead of collecting one, "
+                                          "e.g. the levels.parquet an earlier analysis wrote."),
+    bins: int = typer.Option(10, "--bins", help="Success-rate bins of width 1/BINS: (-inf, 1/BINS], ..., (1-1/BINS, 1]."),
+    per_bin: int = typer.Option(250, "--per-bin", help="Levels to collect into each bin."),
+    collect_steps: int = typer.Option(5000, "--collect-steps", help="Steps each random level is rolled (auto-replay) "
+                                      "to measure the success rate it is binned by."),
+    collect_batch: int = typer.Option(1000, "--collect-batch", help="Random levels rolled together per collection batch."),
+    max_batches: int = typer.Option(100, "--max-batches", help="Stop collecting after this many batches even if some "
+                                    "bins are not full (they are reported)."),
+    copies: int = typer.Option(10, "--copies", help="Parallel copies of every level in the scoring rollout."),
+    steps: int = typer.Option(512, "--steps", help="Steps of the scoring rollout (auto-replay)."),
+    sample_seed: int = typer.Option(0, "--sample-seed", help="Random seed of level sampling and rollouts."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output directory (default RUN/score-analysis/seed-S; "
+                                       "with --buffers ./buffer-analysis, written only with --plot)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout."),
+    plot: bool = typer.Option(False, "--plot", help="Also draw the figures into the output directory."),
+):
+    """Do regret approximations find the learning frontier? Bin levels by success, score them (learnability,
+    MaxMC, PVL, L1 value loss, std of V) and correlate each score with success and return (paper §4.2)."""
+    from sfl_cli.analysis import score_analysis as analysis
+
+    if buffers:
+        if levels is not None:
+            raise SflError("--levels does not apply to --buffers (it reads the runs' metrics)")
+        summary = analysis.run_buffer_analysis(run_dirs, out, plot)
+        print_json(summary) if as_json else print_buffer_analysis(summary)
+        return
+    if len(run_dirs) != 1:
+        raise SflError(f"score-analysis takes one RUN (got {len(run_dirs)}); compare several with --buffers")
+    with progress_bar() as progress:
+        tasks = {}
+
+        def on_collect(batches, counts):
+            if "collect" not in tasks:
+                tasks["collect"] = progress.add_task("collecting levels", total=max_batches)
+            full = int((counts >= per_bin).sum())
+            progress.update(tasks["collect"], completed=batches,
+                            description=f"collecting levels ({full}/{len(counts)} bins full)")
+
+        def on_score(done, total):
+            if "score" not in tasks:
+                tasks["score"] = progress.add_task("scoring levels", total=total)
+            progress.update(tasks["score"], completed=done)
+
+        summary = analysis.run_score_analysis(run_dirs[0], seed, levels, bins, per_bin, collect_steps, collect_batch,
+                                              max_batches, copies, steps, out, sample_seed, plot, on_collect, on_score,
+                                              log=lambda text: stderr.print(text, highlight=False))
+    unfilled = (summary["collection"] or {}).get("unfilled")
+    if unfilled:
+        stderr.print(f"not filled after {summary['collection']['batches']} batches: {', '.join(unfilled)} "
+                     "(raise --max-batches or lower --per-bin)", highlight=False)
+    if as_json:
+        print_json(summary)
+        return
+    print_score_analysis(summary)
+    stderr.print(f"wrote {', '.join(summary['files'])}", highlight=False)
+
+
+def _number(value, spec: str = ".3f") -> str:
+    return "—" if value is None else format(value, spec)
+
+
+def print_score_analysis(summary: dict) -> None:
+    wanted = (summary["collection"] or {}).get("per_bin")
+    bins = Table(title=f"levels per success bin (binned by {summary['binned_by']})", header_style="bold")
+    for column in ("bin", "levels") + (("wanted",) if wanted else ()):
+        bins.add_column(column, justify="right")
+    for row in summary["bins"]:
+        bins.add_row(row["range"], str(row["count"]), *((str(wanted),) if wanted else ()))
+    stdout.print(bins)
+    table = Table(title=f"score analysis: {summary['method']} on {summary['env']}, seed {summary['seed']}, "
+                        f"{summary['levels']} levels × {summary['copies']} copies × {summary['steps']} steps",
+                  header_style="bold")
+    for column in ("score", "r vs success", "p", "r vs return", "p", "levels"):
+        table.add_column(column, justify="left" if column == "score" else "right")
+    for name, stats in summary["scores"].items():
+        success, returns = stats["vs_success"], stats["vs_return"]
+        table.add_row(name, _number(success["r"]), _number(success["p"], ".2g"), _number(returns["r"]),
+                      _number(returns["p"], ".2g"), str(success["n"]))
+    stdout.print(table)
+    missing = summary["no_episode"]
+    if missing["copies"]:
+        stdout.print(f"{missing['copies']} copies ({missing['levels']} levels) completed no episode; their regret "
+                     "scores are left out of the level means (levels without any are left out of r)", highlight=False)
+
+
+def print_buffer_analysis(summary: dict) -> None:
+    from sfl_cli.analysis.score_analysis import QUANTITIES
+
+    table = Table(title="levels the curriculum trains on, averaged over training (mean ± std over seeds)",
+                  header_style="bold")
+    table.add_column("")
+    for row in summary["runs"]:
+        table.add_column(f"{Path(row['run']).name}\n{row['method']}, {len(row['seeds'])} seed(s)", justify="right")
+    for quantity in QUANTITIES:
+        table.add_row(quantity.replace("_", " "), *[f"{_number(row[quantity]['mean'])} ± {_number(row[quantity]['std'])}"
+                                                     for row in summary["runs"]])
+    stdout.print(table)
+    for row in summary["runs"]:
+        stdout.print(f"{row['run']}: " + ", ".join(f"{q} from {row['columns'][q]}" for q in QUANTITIES), highlight=False)
+    if summary["files"]:
+        stderr.print(f"wrote {', '.join(summary['files'])}", highlight=False)

@@ -1,0 +1,109 @@
+"""The pieces every `sfl` command shares: the typer app, the two consoles, option parsing and printing.
+
+Progress bars and logs go to stderr. Bad input ends in one line on stderr and a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from sfl_cli import __version__
+from sfl_cli.errors import SflError
+
+app = typer.Typer(
+    name="sfl",
+    help="Curriculum discovery for RL: Sampling For Learnability, UED baselines, JaxNav, CVaR evaluation.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+stdout = Console(soft_wrap=True)
+stderr = Console(stderr=True)
+
+ENV_HELP = ("Environment: minigrid, jaxnav (one robot), jaxnav-multi (4 robots by default; --set num_agents=N) or "
+            "xland (XLand-Minigrid rulesets, the high-3m recipe).")
+SET_HELP = "Override an environment parameter, KEY=VALUE (repeatable), e.g. --set n_walls=30."
+
+
+def _version(value: bool):
+    if value:
+        print(f"sfl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")):
+    pass
+
+
+def parse_sets(pairs: list[str]) -> dict[str, str]:
+    values = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SflError(f"--set expects KEY=VALUE, got {pair!r}")
+        values[key.strip()] = value.strip()
+    return values
+
+
+def progress_bar() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TextColumn("ETA"), TimeRemainingColumn(), console=stderr, transient=True)
+
+
+def print_json(data) -> None:
+    sys.stdout.write(json.dumps(data, indent=2) + "\n")
+
+
+def print_summary(summary: dict, title: str) -> None:
+    table = Table(title=title, show_header=True, header_style="bold")
+    table.add_column("")
+    table.add_column("value", justify="right")
+    table.add_row("file", summary["path"])
+    table.add_row("env", summary["env"])
+    table.add_row("params", ", ".join(f"{k}={v}" for k, v in summary["env_params"].items()))
+    if summary.get("generator"):
+        table.add_row("generator", ", ".join(f"{k}={v}" for k, v in summary["generator"].items()))
+    table.add_row("levels", f"{summary['levels']:,}")
+    if "acceptance_rate" in summary:
+        table.add_row("acceptance rate", f"{summary['acceptance_rate']:.3f}")
+    for name, stats in summary["metrics"].items():
+        if stats["count"] == 0:
+            table.add_row(name, "—")
+        elif name == "solvable":
+            table.add_row("solvable fraction", f"{stats['mean']:.3f}")
+        else:
+            table.add_row(f"mean {name}", f"{stats['mean']:.2f}  (min {stats['min']:g}, max {stats['max']:g})")
+    stdout.print(table)
+
+
+def print_run(summary: dict) -> None:
+    table = Table(title=f"run {summary['path']}", show_header=False)
+    table.add_column("")
+    table.add_column("value", justify="right")
+    for key in ("env", "method", "preset", "seeds"):
+        table.add_row(key, str(summary[key]))
+    status = summary["status"]
+    if status:
+        table.add_row("updates", f"{status['updates_done']} / {status['updates_total']} ({status['state']})")
+        table.add_row("elapsed", f"{status.get('elapsed_seconds', 0):.0f} s")
+    for key, value in summary.get("last_update", {}).items():
+        if key in ("mean_return", "success_rate", "test_success", "env_steps", "steps_per_second", "entropy",
+                   "levels_learnability_mean", "buffer_score_mean"):
+            table.add_row(f"last {key} (mean over seeds)", f"{value:,.4g}")
+    stdout.print(table)
