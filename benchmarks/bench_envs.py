@@ -175,25 +175,33 @@ def ours_jaxnav_env(name: str):
     return env, params
 
 
+def ours_step_functions(env, params, sample_levels, restart: str):
+    """(init, step) of our env for the timing loop: through `rollout.step` with `restart`, or the bare
+    vmapped `env.step` when `restart` is NO_RESTART. `sample_levels(key, batch)` gives the levels."""
+
+    def init(key, batch):
+        carry = rollout.start(env, params, key, sample_levels(key, batch))[1]
+        return carry if restart != NO_RESTART else carry.state
+
+    if restart != NO_RESTART:
+        def step(key, carry, actions):
+            obs, carry, reward, done, _ = rollout.step(env, params, key, carry, actions, restart)
+            return carry, done, (obs, reward)
+    else:
+        def step(key, state, actions):
+            keys = jax.random.split(key, actions.shape[0])
+            obs, state, reward, done, _ = jax.vmap(env.step, (0, 0, 0, None))(keys, state, actions, params)
+            return state, done, (obs, reward)
+
+    return init, step
+
+
 def ours_jaxnav(name: str):
     def make(restart: str):
         env, params = ours_jaxnav_env(name)
 
-        def init(key, batch):
-            levels = jax.vmap(env.sample_level, (0, None))(jax.random.split(key, batch), params)
-            carry = rollout.start(env, params, key, levels)[1]
-            return carry if restart == rollout.RESET else carry.state
-
-        if restart == rollout.RESET:
-            def step(key, carry, actions):
-                obs, carry, reward, done, _ = rollout.step(env, params, key, carry, actions, restart)
-                return carry, done, (obs, reward)
-        else:
-            def step(key, state, actions):
-                keys = jax.random.split(key, actions.shape[0])
-                obs, state, reward, done, _ = jax.vmap(env.step, (0, 0, 0, None))(keys, state, actions, params)
-                return state, done, (obs, reward)
-
+        sample = lambda key, batch: jax.vmap(env.sample_level, (0, None))(jax.random.split(key, batch), params)
+        init, step = ours_step_functions(env, params, sample, restart)
         return init, step, box_actions(params.num_agents, params.max_v, params.max_w)
 
     return make

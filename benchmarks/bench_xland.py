@@ -34,7 +34,7 @@ from sfl_cli import envs, rollout
 from sfl_cli.envs.xland import reference, xminigrid_env, xminigrid_params
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_envs import NO_RESTART, compare_rates, randint_actions
+from bench_envs import NO_RESTART, compare_rates, ours_step_functions, randint_actions
 
 
 def sample_rulesets(key, batch: int):
@@ -44,22 +44,7 @@ def sample_rulesets(key, batch: int):
 
 def ours(restart: str):
     env = envs.make("xland")
-    params = env.default_params
-
-    def init(key, batch):
-        carry = rollout.start(env, params, key, sample_rulesets(key, batch))[1]
-        return carry if restart == rollout.REPLAY else carry.state
-
-    if restart == rollout.REPLAY:
-        def step(key, carry, actions):
-            obs, carry, reward, done, _ = rollout.step(env, params, key, carry, actions, restart)
-            return carry, done, (obs, reward)
-    else:
-        def step(key, state, actions):
-            keys = jax.random.split(key, actions.shape[0])
-            obs, state, reward, done, _ = jax.vmap(env.step, (0, 0, 0, None))(keys, state, actions, params)
-            return state, done, (obs, reward)
-
+    init, step = ours_step_functions(env, env.default_params, sample_rulesets, restart)
     return init, step, randint_actions(int(NUM_ACTIONS))
 
 
