@@ -207,3 +207,17 @@ def complete_episodes(env, params, policy, net_params, keys, levels, initial_hid
         lambda loop: (loop[0] < max_steps) & ~jnp.all(loop[4]), body, loop)
     active = jax.vmap(lambda level: jnp.sum(jnp.arange(num_agents) < env.active_agents(level)))(levels)
     return arrived, active, total, steps
+
+
+def level_episodes(env, params, policy, net_params, key, levels, level_ids, initial_hidden, num_agents: int,
+                   episodes: int):
+    """`episodes` independent episodes on each level, all at once (`complete_episodes`), episode e of
+    level i keyed by fold_in(fold_in(key, level_ids[i]), e), so a level's outcome does not depend on the
+    batch it ran in -> (arrived [N, E], active [N], team return [N, E])."""
+    level_keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
+    keys = jax.vmap(lambda k: jax.vmap(jax.random.fold_in, (None, 0))(k, jnp.arange(episodes)))(level_keys)
+    keys = keys.reshape((-1,) + keys.shape[2:])
+    copies = jax.tree.map(lambda x: jnp.repeat(x, episodes, axis=0), levels)
+    arrived, active, returns, _ = complete_episodes(env, params, policy, net_params, keys, copies, initial_hidden,
+                                                    num_agents, params.max_steps)
+    return arrived.reshape(-1, episodes), active.reshape(-1, episodes)[:, 0], returns.reshape(-1, episodes)

@@ -201,16 +201,10 @@ class Trainer:
             "levels_solvable": jnp.mean(described["solvable"].astype(jnp.float32)),
         }
 
-    def outcomes(self, params, key, levels, num_steps: int, max_episodes: int, env=None, env_params=None,
-                 num_agents: int | None = None):
+    def outcomes(self, params, key, levels, num_steps: int, max_episodes: int):
         """Success counts per level and agent and completed episodes of the current stochastic policy."""
-        env = env or self.env
-        env_params = env_params or self.env_params
-        agents = num_agents or self.num_agents
-        acting = policy.make_policy(env, self.module, agents)
-        return rollout.episode_outcomes(env, env_params, acting, params, key, levels,
-                                        lambda batch: self.initial_hidden(batch, agents), agents, num_steps,
-                                        max_episodes)
+        return rollout.episode_outcomes(self.env, self.env_params, self.policy, params, key, levels,
+                                        self.initial_hidden, self.num_agents, num_steps, max_episodes)
 
     def _refresh_one(self, state: SeedState):
         if self.curriculum.refresh_every is None:
@@ -238,15 +232,16 @@ class Trainer:
         return state.replace(curriculum=curriculum_state, key=key)
 
     def _evaluate_test_set(self, state: SeedState):
-        """Success rate per test level: 10 episodes each (mean over the level's robots)."""
+        """Success rate per test level: `eval.episodes` episodes each, run at once to completion (the
+        evaluation engine of `sfl eval`), as the fraction of the level's active robots that arrived."""
         test = self.test_set
-        episodes = self.config["eval"]["episodes"]
         key, _ = jax.random.split(state.key)  # evaluation never consumes the training stream
-        successes, completed, _ = self.outcomes(state.train_state.params, jax.random.fold_in(key, 1), test.levels,
-                                                episodes * test.env_params.max_steps, episodes, test.env,
-                                                test.env_params, test.num_agents)
-        active = jnp.asarray(test.active)
-        return successes.sum(axis=-1) / jnp.maximum(completed * active, 1)
+        acting = policy.make_policy(test.env, self.module, test.num_agents)
+        arrived, active, _ = rollout.level_episodes(
+            test.env, test.env_params, acting, state.train_state.params, jax.random.fold_in(key, 1), test.levels,
+            jnp.arange(len(test.names)), lambda batch: self.initial_hidden(batch, test.num_agents), test.num_agents,
+            self.config["eval"]["episodes"])
+        return (arrived / active[:, None]).mean(axis=1)
 
 
 @struct.dataclass
@@ -256,7 +251,6 @@ class TestSet:
     env_params: object = struct.field(pytree_node=False)
     num_agents: int = struct.field(pytree_node=False)
     levels: object = None
-    active: np.ndarray = None
 
 
 def load_test_set(env_name: str) -> TestSet | None:
@@ -276,8 +270,7 @@ def load_test_set(env_name: str) -> TestSet | None:
         params = env.default_params
         levels = env.levels_from_columns(level_set.table.take(rows), params)
     num_agents = params.num_agents if hasattr(params, "num_agents") else 1
-    active = np.array([env.active_agents(jax.tree.map(lambda x: x[i], levels)) for i in range(len(rows))])
-    return TestSet(names=names, env=env, env_params=params, num_agents=num_agents, levels=levels, active=active)
+    return TestSet(names=names, env=env, env_params=params, num_agents=num_agents, levels=levels)
 
 
 def env_steps_per_update(config: dict) -> int:

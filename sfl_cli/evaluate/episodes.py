@@ -11,7 +11,6 @@ from __future__ import annotations
 import functools
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from sfl_cli import rollout
@@ -55,13 +54,8 @@ def _chunk_fn(module, env_name: str, env_params, episodes: int):
     hidden = lambda batch: module.initial_hidden(batch * agents)
 
     def run(net_params, key, levels, level_ids):
-        level_keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
-        keys = jax.vmap(lambda k: jax.vmap(jax.random.fold_in, (None, 0))(k, jnp.arange(episodes)))(level_keys)
-        keys = keys.reshape((-1,) + keys.shape[2:])
-        copies = jax.tree.map(lambda x: jnp.repeat(x, episodes, axis=0), levels)
-        arrived, active, returns, _ = rollout.complete_episodes(env, env_params, acting, net_params, keys, copies,
-                                                                hidden, agents, env_params.max_steps)
-        return arrived.reshape(-1, episodes), active.reshape(-1, episodes)[:, 0], returns.reshape(-1, episodes)
+        return rollout.level_episodes(env, env_params, acting, net_params, key, levels, level_ids, hidden, agents,
+                                      episodes)
 
     return jax.jit(run)
 

@@ -45,8 +45,7 @@ def load(env_name: str, name: str | None) -> tuple[str, train.TestSet]:
              else [f"level {i}" for i in level_set.column("level_id")])
     env = level_set.env
     return str(path), train.TestSet(names=names, env=env, env_params=level_set.params,
-                                    num_agents=episode_runner.num_agents_of(level_set.params), levels=level_set.levels,
-                                    active=None)
+                                    num_agents=episode_runner.num_agents_of(level_set.params), levels=level_set.levels)
 
 
 def evaluate(runs, test_set_name: str, test_set: train.TestSet, episodes: int, track=None) -> dict:
