@@ -46,6 +46,11 @@ class LevelSet:
     def column(self, name: str) -> np.ndarray:
         return self.table.column(name).to_numpy(zero_copy_only=False)
 
+    def head(self, count: int) -> LevelSet:
+        """The first `count` levels (all of them if there are fewer)."""
+        return dataclasses.replace(self, levels=jax.tree.map(lambda leaf: leaf[:count], self.levels),
+                                   table=self.table.slice(0, count))
+
 
 @functools.lru_cache(maxsize=None)
 def _describe_fn(env_name: str, params):

@@ -145,7 +145,8 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
                              "--out", tmp_path / "out")
     assert code == 0, err
     report = json.loads(out)
-    assert set(report) == {"levels", "episodes", "runs"} and report["episodes"] == 10
+    assert set(report) == {"levels", "num_levels", "episodes", "runs"} and report["episodes"] == 10
+    assert report["num_levels"] == 16
     alphas = ["0.01", "0.1", "1", "2", "5", "10", "20", "50", "100"]  # Minigrid's default list
     for row, seeds in zip(report["runs"], ([0, 1], [0])):
         assert set(row) == {"run", "env", "method", "seeds", "mean_success", "cvar"} and row["seeds"] == seeds
@@ -163,11 +164,18 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
 
     code, out, err = run_cli("cvar", f"{dr}:seed=1", "--levels", level_file, "--alpha", 50)
     assert code == 0 and "dr:seed=1" in out and "α=100" not in out and "CVaR α=50%" in out
+    # --num-levels N: the first N levels only; their pass-A results are the cached ones of the full set.
+    code, out, err = run_cli("cvar", dr, "--levels", level_file, "--num-levels", 4, "--alpha", 50, "--json")
+    head = json.loads(out)
+    assert code == 0 and head["num_levels"] == 4, err
+    first = per_level[(per_level["pass"] == "A") & per_level["level_id"].isin(levelsets.read(level_file).column("level_id")[:4])]
+    for seed, stats in zip(head["runs"][0]["seeds"], head["runs"][0]["mean_success"]["per_seed"]):
+        assert stats == pytest.approx(first[(first["run"] == "dr") & (first["seed"] == seed)]["success"].mean())
 
     code, out, err = run_cli("dominate", sfl, dr, "--levels", level_file, "--json", "--plot", tmp_path / "heat.png")
     assert code == 0, err
     heat = json.loads(out)
-    assert heat["reference"] == "sfl" and [c["run"] for c in heat["comparisons"]] == ["dr"]
+    assert heat["reference"] == "sfl" and [c["run"] for c in heat["comparisons"]] == ["dr"] and heat["num_levels"] == 16
     comparison = heat["comparisons"][0]
     assert np.sum(comparison["counts"]) == 16 and np.shape(comparison["counts"]) == (10, 10)
     assert comparison["better"] + comparison["equal"] + comparison["worse"] == pytest.approx(1)
@@ -201,6 +209,7 @@ def test_bad_input(run_cli, tiny_minigrid_runs, level_file, tmp_path):
         (["cvar", dr, "--levels", level_file, "--alpha", 0], "outside (0, 100]"),
         (["cvar", dr, "--levels", level_file, "--alpha", 150], "outside (0, 100]"),
         (["cvar", dr, "--levels", empty], "holds no levels"),
+        (["cvar", dr, "--levels", level_file, "--num-levels", 0], "--num-levels must be at least 1"),
         (["cvar", tmp_path / "bare", "--levels", level_file], "has no parameters"),
         (["cvar", dr, dr, "--levels", level_file], "given twice"),
         (["cvar", tmp_path / "nowhere", "--levels", level_file], "is not a directory"),

@@ -18,6 +18,8 @@ RUNS_HELP = ("A run directory written by `sfl train` (all its seeds), or some of
              "RUN:seed=0,2. Runs are labelled by directory name.")
 LEVELS_HELP = ("Level set to evaluate on (Parquet, of the runs' env). Default: the env's shipped 10,000 solvable "
                "levels (levelsets/minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet).")
+NUM_LEVELS_HELP = ("Evaluate on the first N levels of the set only (a quicker, noisier estimate; the "
+                   "published protocol uses all 10,000).")
 EPISODES_HELP = "Independent episodes per level and pass, run in parallel to completion."
 
 
@@ -58,6 +60,7 @@ def _json_safe(value):
 def cvar(
     run_dirs: List[str] = typer.Argument(..., metavar="RUN...", help=RUNS_HELP),
     levels: Optional[Path] = typer.Option(None, "--levels", help=LEVELS_HELP),
+    num_levels: Optional[int] = typer.Option(None, "--num-levels", metavar="N", help=NUM_LEVELS_HELP),
     alphas: List[float] = typer.Option([], "--alpha", help="α in (0, 100]: CVaR over the worst α% of levels "
                                        "(repeatable). Default per env (SPEC §5): 1 2 5 10 20 50 100; Minigrid adds "
                                        "0.01 0.1, jaxnav-multi 0.1; XLand 1 2 5 10 20 30 ... 90 95 100. The worst "
@@ -65,7 +68,7 @@ def cvar(
                                        "pass A (ties in level-set order); α = 100 is the mean pass-A success."),
     episodes: int = typer.Option(10, "--episodes", help=EPISODES_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout: {levels (the file), "
-                                 "episodes, runs: [{run, env, method, seeds, mean_success, cvar: {α: {mean, se, "
+                                 "num_levels, episodes, runs: [{run, env, method, seeds, mean_success, cvar: {α: {mean, se, "
                                  "per_seed}}}]}; se is null for one seed."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw CVaR against α (log x, mean ± SE over seeds, one "
                                         "line per run) and mean success per run into this image file."),
@@ -93,7 +96,7 @@ def cvar(
         raise SflError(f"cannot write into {out}: directory {out.parent} does not exist")
     warn = lambda text: stderr.print(text, highlight=False, markup=False, soft_wrap=True)
     runs = inputs.load_runs(run_dirs, warn)
-    level_set = inputs.load_levels(levels, runs, warn)
+    level_set = inputs.load_levels(levels, runs, warn, num_levels)
     chosen = risk.validate_alphas(alphas or risk.ALPHAS.get(runs[0].env_name, risk.ALPHAS["jaxnav"]))
     stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {episodes} episodes "
                  f"per level; compiling ...", highlight=False, soft_wrap=True)
@@ -111,9 +114,8 @@ def cvar(
         print_json(report)
     else:
         print_cvar(report, len(level_set))
-    written = [str(path) for path in (plot, out) if path is not None]
-    if written:
-        stderr.print(f"wrote {', '.join(written)}", highlight=False)
+    if out is not None:
+        stderr.print(f"wrote {out / 'cvar.json'}, {out / 'per_level.parquet'}", highlight=False)
 
 
 def print_cvar(report: dict, count: int) -> None:
@@ -147,11 +149,12 @@ def dominate(
     run_dirs: List[str] = typer.Argument(..., metavar="RUN_A RUN_B [RUN...]", help=RUNS_HELP + " RUN_A (x axis) is "
                                          "compared with each other run (y axis)."),
     levels: Optional[Path] = typer.Option(None, "--levels", help=LEVELS_HELP),
+    num_levels: Optional[int] = typer.Option(None, "--num-levels", metavar="N", help=NUM_LEVELS_HELP),
     episodes: int = typer.Option(10, "--episodes", help=EPISODES_HELP + " Results of `sfl cvar` with the same "
                                  "levels and episodes are reused."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw the heatmaps (10×10 bins over [0, 1]², colour "
                                         "log(count+1), counts in the cells, y = x line) into this image file."),
-    as_json: bool = typer.Option(False, "--json", help="Print as JSON on stdout: {levels, episodes, reference, "
+    as_json: bool = typer.Option(False, "--json", help="Print as JSON on stdout: {levels, num_levels, episodes, reference, "
                                  "comparisons: [{run, better, equal, worse, counts}]}; counts[i][j] = levels with "
                                  "RUN_A's success in bin i and the other run's in bin j."),
 ):
@@ -167,7 +170,7 @@ def dominate(
     _check_outputs(plot)
     warn = lambda text: stderr.print(text, highlight=False, markup=False, soft_wrap=True)
     runs = inputs.load_runs(run_dirs, warn)
-    level_set = inputs.load_levels(levels, runs, warn)
+    level_set = inputs.load_levels(levels, runs, warn, num_levels)
     stderr.print(f"comparing {len(runs)} runs on {len(level_set):,} levels of {level_set.path}; compiling ...",
                  highlight=False, soft_wrap=True)
     with progress_bar() as progress:

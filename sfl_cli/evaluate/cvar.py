@@ -91,7 +91,7 @@ def evaluate(runs, level_set, alphas, episodes: int, track=None) -> tuple[dict, 
     result tables of every run seed). Results come from and go to each run's cache."""
     alphas = validate_alphas(alphas)
     digest = levels_digest(level_set)
-    report = {"levels": str(level_set.path), "episodes": episodes, "runs": []}
+    report = {"levels": str(level_set.path), "num_levels": len(level_set), "episodes": episodes, "runs": []}
     tables = []
     for run in runs:
         per_seed_cvar, per_seed_mean = [], []

@@ -36,11 +36,11 @@ def mean_success(run, level_set, digest: str, episodes: int, track=None) -> np.n
 
 
 def compare(runs, level_set, episodes: int, track=None) -> dict:
-    """Run A = runs[0] against each of runs[1:] -> {"levels", "episodes", "reference", "comparisons": [
+    """Run A = runs[0] against each of runs[1:] -> {"levels", "num_levels", "episodes", "reference", "comparisons": [
     {"run", "better", "equal", "worse", "counts": counts[x bin][y bin] with A on x}]}."""
     digest = levels_digest(level_set)
     success = [mean_success(run, level_set, digest, episodes, track) for run in runs]
     comparisons = [{"run": run.label, **fractions(success[0], other), "counts": histogram(success[0], other).tolist()}
                    for run, other in zip(runs[1:], success[1:])]
-    return {"levels": str(level_set.path), "episodes": episodes, "reference": runs[0].label,
-            "comparisons": comparisons}
+    return {"levels": str(level_set.path), "num_levels": len(level_set), "episodes": episodes,
+            "reference": runs[0].label, "comparisons": comparisons}

@@ -76,9 +76,11 @@ def common_env(runs: list[EvalRun]) -> str:
     return names.pop()
 
 
-def load_levels(path, runs: list[EvalRun], warn=lambda text: None) -> levelsets.LevelSet:
+def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | None = None) -> levelsets.LevelSet:
     """The level set to evaluate on (default: the env's shipped 10,000 solvable levels), checked against
-    the runs' env."""
+    the runs' env; only its first `count` levels when given."""
+    if count is not None and count < 1:
+        raise SflError(f"--num-levels must be at least 1, got {count}")
     env_name = common_env(runs)
     if path is None:
         path = train.LEVELSETS / SHIPPED_LEVELS.get(env_name, f"{env_name}-10k.parquet")
@@ -90,6 +92,8 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None) -> levelsets.
                        f"give --levels with {env_name} levels")
     if len(level_set) == 0:
         raise SflError(f"{path} holds no levels")
+    if count is not None:
+        level_set = level_set.head(count)
     ids = level_set.column("level_id")
     if len(np.unique(ids)) != len(ids):
         raise SflError(f"{path} has repeated level_id values; every level needs its own id")
