@@ -20,6 +20,20 @@ def test_version_and_help(run_cli):
     assert code == 0 and "--solvable-only" in out and "--set" in out
 
 
+def test_progress_is_logged_as_lines_when_stderr_is_not_a_terminal(capsys, monkeypatch):
+    from sfl_cli.cli import common
+
+    for every, expected in ((0.0, ["collect: 2/4", "collect: 4/4"]), (1e9, ["collect: 4/4"])):
+        monkeypatch.setattr(common, "LOG_EVERY", every)
+        with common.progress_bar() as progress:
+            task = progress.add_task("collect", total=4)
+            progress.update(task, completed=2)
+            progress.update(task, completed=4)
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert [line.split(" · ")[0] for line in lines] == expected, lines
+        assert "elapsed" in lines[-1] and "ETA" not in lines[-1]  # a finished task has no ETA
+
+
 def test_sample_levels_json_and_determinism(run_cli, tmp_path):
     first, second = tmp_path / "a.parquet", tmp_path / "b.parquet"
     code, out, _ = run_cli("sample-levels", "--env", "minigrid", "-n", 64, "--seed", 5, "--solvable-only",

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 
 import typer
 from rich.console import Console
@@ -61,9 +62,45 @@ def parse_sets(pairs: list[str]) -> dict[str, str]:
     return values
 
 
-def progress_bar() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TextColumn("ETA"), TimeRemainingColumn(), console=stderr, transient=True)
+LOG_EVERY = 30.0  # seconds between progress lines when stderr is not a terminal
+
+
+class LoggedProgress(Progress):
+    """Rich's live bar on a terminal. Where stderr is a file or a pipe (a background job's log), the live
+    bar would show nothing until the end, so it prints a plain line instead, at most every LOG_EVERY
+    seconds and when a task finishes: `description: 120/400 · info · 2:00 elapsed, ETA 4:40`."""
+
+    def __init__(self, *columns, **kwargs):
+        super().__init__(*columns, console=stderr, transient=True, disable=not stderr.is_terminal, **kwargs)
+        self._logged: dict = {}
+
+    def update(self, task_id, **kwargs):
+        super().update(task_id, **kwargs)
+        if stderr.is_terminal:
+            return
+        task = self._tasks[task_id]
+        now = time.monotonic()
+        if not task.finished and now - self._logged.get(task_id, task.start_time or now) < LOG_EVERY:
+            return
+        self._logged[task_id] = now
+        info = task.fields.get("info")
+        remaining = task.time_remaining
+        eta = "" if task.finished or remaining is None else f", ETA {_clock(remaining)}"
+        total = f"/{task.total:.0f}" if task.total is not None else ""
+        stderr.print(f"{task.description}: {task.completed:.0f}{total}" + (f" · {info}" if info else "")
+                     + f" · {_clock(task.elapsed or 0)} elapsed{eta}", highlight=False, markup=False, soft_wrap=True)
+
+
+def _clock(seconds: float) -> str:
+    minutes, seconds = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{seconds:02d}" if hours else f"{minutes}:{seconds:02d}"
+
+
+def progress_bar(*columns) -> Progress:
+    """A progress bar on stderr with elapsed time and ETA (custom `columns` replace the default ones)."""
+    columns = columns or (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
+    return LoggedProgress(*columns, TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
 
 
 def print_json(data) -> None:

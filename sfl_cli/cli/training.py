@@ -6,15 +6,9 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.progress import (
-    BarColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
+from rich.progress import BarColumn, TextColumn
 
-from sfl_cli.cli.common import app, parse_sets, print_json, print_run, stderr
+from sfl_cli.cli.common import app, parse_sets, print_json, print_run, progress_bar, stderr
 from sfl_cli.errors import SflError
 
 
@@ -81,9 +75,8 @@ def train(
             runs.create(run_dir, config)
     stderr.print(f"training {config['env']['name']} with {config['method']} ({config['preset']} preset, "
                  f"{config['seeds']} seed(s)) into {run_dir}; compiling ...", highlight=False)
-    with Progress(TextColumn("update {task.completed}/{task.total}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=stderr,
-                  transient=True) as progress:
+    with progress_bar(TextColumn("update {task.completed}/{task.total}"), BarColumn(),
+                      TextColumn("{task.fields[info]}")) as progress:
         task = progress.add_task("train", total=config["ppo"]["updates"], info="")
 
         def on_update(done, total, row):
