@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from sfl_cli import __version__, levelsets
@@ -32,6 +33,17 @@ def test_progress_is_logged_as_lines_when_stderr_is_not_a_terminal(capsys, monke
         lines = capsys.readouterr().err.strip().splitlines()
         assert [line.split(" · ")[0] for line in lines] == expected, lines
         assert "elapsed" in lines[-1] and "ETA" not in lines[-1]  # a finished task has no ETA
+
+
+def test_render_captions_say_what_a_level_is():
+    from sfl_cli import plotting
+
+    rulesets = pq.read_table(SHIPPED / "xland-10k.parquet").slice(0, 3)
+    assert plotting._caption_details(rulesets) == [
+        f"{rules} rules · chain depth {depth}"
+        for rules, depth in zip(rulesets["num_rules"].to_pylist(), rulesets["chain_depth"].to_pylist())]
+    mazes = pq.read_table(SHIPPED / "minigrid_holdout.parquet")
+    assert all(detail.startswith("solvable · path ") for detail in plotting._caption_details(mazes))
 
 
 def test_sample_levels_json_and_determinism(run_cli, tmp_path):

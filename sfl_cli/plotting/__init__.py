@@ -66,12 +66,18 @@ def render_level_set(level_set_path, output, indices=None, first: int | None = N
     table = level_set.table.take(indices)
     names = table.column("name").to_pylist() if "name" in table.column_names else None
     ids = table.column("level_id").to_pylist()
-    solvable = table.column("solvable").to_pylist()
-    paths = table.column("shortest_path").to_pylist() if "shortest_path" in table.column_names else [None] * len(ids)
-    captions = []
-    for row, level_id in enumerate(ids):
-        label = names[row] if names else f"level {level_id}"
-        path_text = "no path" if paths[row] is None else f"path {paths[row]:.4g}"
-        captions.append(f"{label}\n{'solvable' if solvable[row] else 'unsolvable'} · {path_text}")
+    captions = [f"{names[row] if names else f'level {level_id}'}\n{detail}"
+                for row, (level_id, detail) in enumerate(zip(ids, _caption_details(table)))]
     level_grid(images, captions, output, columns=columns, title=f"{Path(level_set_path).name} ({env.name})")
     return {"output": str(output), "levels": indices, "captions": captions}
+
+
+def _caption_details(table) -> list[str]:
+    """A caption's second line per level: solvability and shortest path for mazes and maps, the size
+    of the rule chain for XLand rulesets (which have no path)."""
+    column = lambda name: table.column(name).to_pylist()
+    if "num_rules" in table.column_names:
+        return [f"{rules} rules · chain depth {depth}" for rules, depth in zip(column("num_rules"), column("chain_depth"))]
+    paths = column("shortest_path") if "shortest_path" in table.column_names else [None] * table.num_rows
+    return [f"{'solvable' if solvable else 'unsolvable'} · {'no path' if path is None else f'path {path:.4g}'}"
+            for solvable, path in zip(column("solvable"), paths)]
