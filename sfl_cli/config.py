@@ -59,14 +59,16 @@ PAPER_TABLE = {
 }
 # Not the paper's setting: small enough to run on a 2-core CPU in minutes, on easier levels (Minigrid 25
 # walls, JaxNav fill 0.3 as in the paper's easy-level analysis), with a larger step size (JaxNav: lr 1e-3,
-# clip 0.2) so that learning shows within the run.
+# clip 0.2) so that learning shows within the run. SFL's rollouts stay several episode limits long (JaxNav
+# 2000 steps for a 500-step limit, as the paper's table): from one episode per level p is 0 or 1 and
+# every learnability is 0.
 CPU = {
     "minigrid": {"env.params.n_walls": 25, "ppo.num_envs": 32, "ppo.num_steps": 128, "ppo.updates": 60,
                  "network.lstm_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000, "sfl.refresh_every": 10,
                  "sfl.buffer_size": 64, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 10},
     "jaxnav": {"env.params.fill": 0.3, "ppo.num_envs": 32, "ppo.num_steps": 256, "ppo.updates": 400,
                "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "network.hidden_size": 64, "network.gru_size": 64,
-               "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 500, "sfl.refresh_every": 25,
+               "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 2000, "sfl.refresh_every": 25,
                "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 25},
 }
 CPU["jaxnav-multi"] = {**CPU["jaxnav"], "ppo.num_envs": 16}

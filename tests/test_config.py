@@ -22,6 +22,18 @@ def test_paper_presets_match_the_published_settings():
     assert "sfl" not in configuration.resolve("minigrid", "dr")
 
 
+@pytest.mark.parametrize("env", ["minigrid", "jaxnav", "jaxnav-multi"])
+@pytest.mark.parametrize("method", ["sfl", "perfect-regret"])
+def test_cpu_learnable_level_rollouts_hold_several_episodes(env, method):
+    """A level's success rate from a single episode is 0 or 1, and so its learnability 0: the cpu preset's
+    SFL rollouts must hold several whole episodes (the laptop artifact found JaxNav's at one)."""
+    from sfl_cli import envs
+
+    config = configuration.resolve(env, method, "cpu")
+    episode_limit = envs.make(env, **config["env"]["params"]).default_params.max_steps
+    assert config["sfl"]["rollout_steps"] >= 4 * episode_limit
+
+
 def test_overrides_and_toml(tmp_path):
     path = tmp_path / "exp.toml"
     path.write_text("seeds = 3\n[ppo]\nlr = 1e-4\n[sfl]\nscore = 'peak:0.3'\n")
