@@ -56,6 +56,7 @@ from sfl_cli.agents import networks
 from sfl_cli.envs.jaxnav.dynamics import obs_size
 
 ENVS = configuration.ENVS
+DEFAULT_ENVS = ("minigrid", "jaxnav", "jaxnav-multi")  # xland's meta-updates are slow on a CPU: ask for it
 PRESETS = ("paper", "cpu")
 CPU_SCALED = {"num_envs": 32, "num_steps": 64}  # the paper preset's rollout on a CPU
 MATMUL_SIZE = 2048
@@ -187,7 +188,7 @@ def format_row(row: dict, label: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", default=",".join(ENVS), help=f"comma-separated, of: {', '.join(ENVS)}")
+    parser.add_argument("--envs", default=",".join(DEFAULT_ENVS), help=f"comma-separated, of: {', '.join(ENVS)}")
     parser.add_argument("--presets", default=",".join(PRESETS), help=f"comma-separated, of: {', '.join(PRESETS)}")
     parser.add_argument("--seeds", type=int, default=1, help="seeds vmapped in one program")
     parser.add_argument("--updates", type=int, default=3, help="timed update calls (after one untimed)")

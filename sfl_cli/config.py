@@ -15,26 +15,36 @@ from typing import Any
 
 from sfl_cli.errors import SflError
 
-ENVS = ("minigrid", "jaxnav", "jaxnav-multi")
+ENVS = ("minigrid", "jaxnav", "jaxnav-multi", "xland")
 METHODS = ("dr", "sfl", "plr", "robust-plr", "accel", "robust-accel", "perfect-regret")
 PLR_METHODS = ("plr", "robust-plr", "accel", "robust-accel")  # configured by the `plr` section
 ACCEL_METHODS = ("accel", "robust-accel")  # ... and the `accel` section
 SFL_METHODS = ("sfl", "perfect-regret")  # configured by the `sfl` section
 PRESETS = ("paper", "paper-table", "cpu")
+# XLand (SPEC §2, §3.3): ACCEL has no ruleset editor, Perfect Regret no solvability check; the paper trains these.
+XLAND_METHODS = ("dr", "plr", "sfl")
+NULLABLE = ("ppo.chunk_steps",)  # keys whose value may be null (`--set KEY=null`)
 
-# SPEC §4 (published settings).
+# SPEC §4 (published settings). `chunk_steps`: null, one PPO step per update on its `num_steps` rollout; or
+# meta-RL (XLand): an update is one meta-rollout of `num_steps` steps cut into chunks of `chunk_steps`, with a
+# PPO step per chunk (the policy's and the envs' state carried from chunk to chunk).
 PPO = {
-    "minigrid": dict(num_envs=256, num_steps=256, updates=4500, epochs=4, minibatches=4, lr=2.5e-4, adam_eps=1e-5,
-                     anneal_lr=True, clip_eps=0.04, gamma=0.99, gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5,
-                     max_grad_norm=0.5),
-    "jaxnav": dict(num_envs=256, num_steps=512, updates=2250, epochs=4, minibatches=4, lr=2.5e-4, adam_eps=1e-5,
-                   anneal_lr=True, clip_eps=0.04, gamma=0.99, gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5,
-                   max_grad_norm=0.5),
+    "minigrid": dict(num_envs=256, num_steps=256, chunk_steps=None, updates=4500, epochs=4, minibatches=4, lr=2.5e-4,
+                     adam_eps=1e-5, anneal_lr=True, clip_eps=0.04, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
+                     vf_coef=0.5, max_grad_norm=0.5),
+    "jaxnav": dict(num_envs=256, num_steps=512, chunk_steps=None, updates=2250, epochs=4, minibatches=4, lr=2.5e-4,
+                   adam_eps=1e-5, anneal_lr=True, clip_eps=0.04, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
+                   vf_coef=0.5, max_grad_norm=0.5),
+    # 298 meta-updates of 8192 envs × 4096 steps, each 128 PPO steps of 1 epoch × 16 minibatches on 32 steps.
+    "xland": dict(num_envs=8192, num_steps=4096, chunk_steps=32, updates=298, epochs=1, minibatches=16, lr=1e-3,
+                  adam_eps=1e-8, anneal_lr=True, clip_eps=0.2, gamma=0.99, gae_lambda=0.95, ent_coef=0.01,
+                  vf_coef=0.5, max_grad_norm=0.5),
 }
 PPO["jaxnav-multi"] = {**PPO["jaxnav"], "updates": 22850}
 NETWORK = {
     "minigrid": dict(conv_features=16, dir_features=5, lstm_size=256, head_size=32),
     "jaxnav": dict(hidden_size=512, gru_size=512, head_size=512),
+    "xland": dict(embed_size=16, gru_size=1024, head_size=256),  # the paper's table: [16, 256] dense, 1024 hidden
 }
 NETWORK["jaxnav-multi"] = NETWORK["jaxnav"]
 # SPEC §1, the published SFL settings; `score_batch` levels are rolled out at once during collection.
@@ -45,9 +55,14 @@ SFL = {
                    max_episodes=10, score="learnability", sample_order="uniform", score_batch=5000),
 }
 SFL["jaxnav-multi"] = SFL["jaxnav"]
+# XLand: L = 10 episode limits (10 × 507), refreshed every meta-update, every env trained on the buffer (ρ = 1).
+SFL["xland"] = dict(num_levels=40000, rollout_steps=5070, refresh_every=1, buffer_size=8192, buffer_fraction=1.0,
+                    max_episodes=10, score="learnability", sample_order="uniform", score_batch=8000)
 # SPEC §2, the published PLR/ACCEL baseline settings (the same for every env).
 PLR = dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_ratio=1.0, prioritization="topk",
            temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")
+# XLand's PLR: the paper's table (no other published setting), rank prioritisation.
+PLR_ENV = {"xland": dict(capacity=40000, replay_prob=0.95, prioritization="rank", temperature=1.0)}
 ACCEL = {"minigrid": dict(num_edits=20), "jaxnav": dict(num_edits=20), "jaxnav-multi": dict(num_edits=20)}
 # Where the paper's table differs from the published code.
 PAPER_TABLE = {
@@ -56,6 +71,7 @@ PAPER_TABLE = {
     "jaxnav-multi": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0,
                      "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
     "minigrid": {"plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
+    "xland": {"sfl.refresh_every": 4},  # PPO and PLR: as published
 }
 # Not the paper's setting: small enough to run on a 2-core CPU in minutes, on easier levels (Minigrid 25
 # walls, JaxNav fill 0.3 as in the paper's easy-level analysis), with a larger step size (JaxNav: lr 1e-3,
@@ -72,6 +88,12 @@ CPU = {
                "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 25},
 }
 CPU["jaxnav-multi"] = {**CPU["jaxnav"], "ppo.num_envs": 16}
+# XLand: meta-rollouts of 512 steps (one episode limit, so PLR scores every ruleset) in 16 chunks of 32; SFL
+# scores 256 rulesets over two episode limits every 2 meta-updates.
+CPU["xland"] = {"ppo.num_envs": 64, "ppo.num_steps": 512, "ppo.chunk_steps": 32, "ppo.updates": 30,
+                "ppo.minibatches": 4, "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 256,
+                "sfl.rollout_steps": 1014, "sfl.refresh_every": 2, "sfl.buffer_size": 64, "sfl.score_batch": 256,
+                "plr.capacity": 256}
 # PLR scores a level only from completed episodes (SPEC §2): like the published num_steps, the cpu
 # rollouts of the PLR methods cover a whole episode limit, so every new level gets a score.
 CPU_PLR = {"minigrid": {"ppo.num_steps": 256}, "jaxnav": {"ppo.num_steps": 512},
@@ -85,6 +107,10 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
         raise SflError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
     if name not in PRESETS:
         raise SflError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}")
+    if env == "xland" and method not in XLAND_METHODS:
+        why = {"accel": "rulesets have no editor", "robust-accel": "rulesets have no editor",
+               "perfect-regret": "XLand has no solvability check"}.get(method, "the paper trains dr, plr and sfl")
+        raise SflError(f"--method {method} is not available for xland ({why}); use {', '.join(XLAND_METHODS)}")
     config = {
         "env": {"name": env, "params": {}},
         "method": method,
@@ -99,7 +125,7 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
     if method in SFL_METHODS:
         config["sfl"] = dict(SFL[env], **({"score": "perfect_regret"} if method == "perfect-regret" else {}))
     if method in PLR_METHODS:
-        config["plr"] = dict(PLR)
+        config["plr"] = {**PLR, **PLR_ENV.get(env, {})}
     if method in ACCEL_METHODS:
         if env not in ACCEL:
             raise SflError(f"{method} needs a level mutator; env {env!r} has none (use plr or robust-plr)")
@@ -121,6 +147,13 @@ def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
 
 
 def _parse(text: str, default: Any, key: str):
+    if key in NULLABLE and isinstance(text, str):
+        if text.lower() in ("null", "none", ""):
+            return None
+        try:
+            return int(text)
+        except ValueError:
+            raise SflError(f"--set {key}={text!r}: expected an int or null")
     if not isinstance(text, str) or isinstance(default, str):
         return text
     try:
@@ -191,6 +224,10 @@ def validate(config: dict) -> None:
     for key in ("num_envs", "num_steps", "updates", "epochs", "minibatches"):
         if ppo[key] < 1:
             raise SflError(f"ppo.{key} must be at least 1, got {ppo[key]}")
+    chunk = ppo.get("chunk_steps")
+    if chunk is not None and (chunk < 1 or ppo["num_steps"] % chunk):
+        raise SflError(f"ppo.chunk_steps ({chunk}) must be a positive divisor of ppo.num_steps ({ppo['num_steps']}), "
+                       f"or null")
     if config["seeds"] < 1:
         raise SflError(f"seeds must be at least 1, got {config['seeds']}")
     if "sfl" in config:

@@ -7,6 +7,10 @@ episode just ended, a chunk at a time (1/32 of the batch, at most `RESTART_CHUNK
 `while_loop`: a step on which nothing ends samples and resets nothing. (Sampling a level for every environment at every step, then selecting,
 is what made the reference's auto-reset 30x slower than its auto-replay.) This stays efficient under
 `vmap` across seeds: the loop runs as many chunks as the busiest seed needs.
+
+Meta-RL envs (`env.meta_rl`, XLand): a rollout on a level is one trial. Its episodes restart on the same
+level as usual, but the policy's recurrent state is zeroed only at the trial's start (`begin`), and the
+policy also sees the previous step's action and reward (`TrialObs`).
 """
 
 from __future__ import annotations
@@ -50,7 +54,12 @@ def step(env, params, key, carry: EnvCarry, actions, restart: str = REPLAY):
     return obs, carry, reward, done, info
 
 
-def _restart_done(env, params, key, done, obs, carry: EnvCarry, restart: str):
+def _restart_done(env, params, key, done, obs, carry: EnvCarry, restart: str, reset_keys=None):
+    """`reset_keys` [B] (replay only): environment b restarts with reset_keys[b], so its new episode does
+    not depend on which other environments ended with it (evaluation); otherwise the restarts are keyed
+    by their order among this step's restarts."""
+    if reset_keys is not None and restart != REPLAY:
+        raise ValueError("per-environment reset keys apply to replay restarts only")
     batch = done.shape[0]
     chunk = min(RESTART_CHUNK, max(1, batch // 32))
     padded = -(-batch // chunk) * chunk
@@ -61,12 +70,18 @@ def _restart_done(env, params, key, done, obs, carry: EnvCarry, restart: str):
     def restart_chunk(loop):
         index, obs, carry = loop
         slots = jax.lax.dynamic_slice(finished, (index * chunk,), (chunk,))
-        keys = jax.vmap(lambda ordinal: jax.random.split(jax.random.fold_in(key, ordinal)))(index * chunk + jnp.arange(chunk))
-        if restart == REPLAY:
-            levels = jax.tree.map(lambda x: x[jnp.minimum(slots, batch - 1)], carry.level)
+        rows = jnp.minimum(slots, batch - 1)
+        if reset_keys is None:
+            ordinals = index * chunk + jnp.arange(chunk)
+            keys = jax.vmap(lambda ordinal: jax.random.split(jax.random.fold_in(key, ordinal)))(ordinals)
+            sample_keys, episode_keys = keys[:, 0], keys[:, 1]
         else:
-            levels = jax.vmap(env.sample_level, (0, None))(keys[:, 0], params)
-        new_obs, new_state = jax.vmap(env.reset_to_level, (0, 0, None))(keys[:, 1], levels, params)
+            episode_keys = reset_keys[rows]
+        if restart == REPLAY:
+            levels = jax.tree.map(lambda x: x[rows], carry.level)
+        else:
+            levels = jax.vmap(env.sample_level, (0, None))(sample_keys, params)
+        new_obs, new_state = jax.vmap(env.reset_to_level, (0, 0, None))(episode_keys, levels, params)
         put = lambda full, part: jax.tree.map(lambda a, b: a.at[slots].set(b, mode="drop"), full, part)
         return index + 1, put(obs, new_obs), EnvCarry(state=put(carry.state, new_state), level=put(carry.level, levels))
 
@@ -76,16 +91,38 @@ def _restart_done(env, params, key, done, obs, carry: EnvCarry, restart: str):
 
 # --- rolling out a policy ------------------------------------------------------------------------
 # A policy is `policy(net_params, hidden, obs, resets, key) -> (hidden, actions, log_probs, values)`
-# over the env's batched obs [B, ...] and `resets` [B] (obs starts an episode); actions are env-shaped,
-# log_probs and values [B, A] (A = agents per env, 1 for single-agent envs).
+# over what it sees, batched (the env's obs [B, ...], a `TrialObs` for meta-RL envs), and `resets` [B]
+# (zero the recurrent state first: obs starts an episode, or a trial for meta-RL envs); actions are
+# env-shaped, log_probs and values [B, A] (A = agents per env, 1 for single-agent envs).
+
+
+@struct.dataclass
+class TrialObs:
+    """What a meta-RL policy sees: the env's observation and the previous step's action and reward in
+    the trial: zeros at the trial's start; after an episode ends inside the trial, the new episode's
+    first observation comes with the ended episode's last action and reward (so the agent sees that it
+    reached the goal)."""
+
+    obs: object  # the env's observation, batched
+    prev_action: jax.Array  # int32 [B]
+    prev_reward: jax.Array  # float32 [B]
+
+
+def policy_obs(env, obs):
+    """What the policy sees at the start of an episode (a trial for meta-RL envs) given the env's batched
+    `obs`: `obs` itself, or a TrialObs with no previous action and reward."""
+    if not env.meta_rl:
+        return obs
+    batch = _batch_size(obs)
+    return TrialObs(obs=obs, prev_action=jnp.zeros(batch, jnp.int32), prev_reward=jnp.zeros(batch, jnp.float32))
 
 
 @struct.dataclass
 class RolloutState:
-    obs: object  # batched observations
+    obs: object  # what the policy sees next, batched (`policy_obs`)
     carry: EnvCarry
     hidden: object  # the policy's recurrent state
-    resets: jax.Array  # bool [B]: obs is the first of an episode
+    resets: jax.Array  # bool [B]: zero the recurrent state before obs (an episode's first; meta-RL: a trial's)
     finished: jax.Array  # bool [B, A]: the agent already arrived or crashed in this episode
 
 
@@ -93,23 +130,23 @@ class RolloutState:
 class Trajectory:
     """Time-major [T, B, ...]; per-agent fields [T, B, A]."""
 
-    obs: object
+    obs: object  # what the policy saw (a TrialObs for meta-RL envs)
     actions: jax.Array
     log_probs: jax.Array
     values: jax.Array
     rewards: jax.Array
     dones: jax.Array  # [T, B]: the episode ended at this step
-    resets: jax.Array  # [T, B]: obs was the first of an episode
+    resets: jax.Array  # [T, B]: the policy zeroed its recurrent state before obs
     masks: jax.Array  # [T, B, A]: the agent was still acting (finished robots in multi-agent do not count)
     success: jax.Array  # [T, B, A]: reached the goal (read it where dones)
 
 
 def begin(env, params, key, levels, initial_hidden, num_agents: int) -> RolloutState:
-    """Fresh episodes on `levels` with a zeroed recurrent state."""
+    """Fresh episodes (trials, for meta-RL envs) on `levels` with a zeroed recurrent state."""
     obs, carry = start(env, params, key, levels)
     batch = _batch_size(levels)
-    return RolloutState(obs=obs, carry=carry, hidden=initial_hidden(batch), resets=jnp.ones(batch, bool),
-                        finished=jnp.zeros((batch, num_agents), bool))
+    return RolloutState(obs=policy_obs(env, obs), carry=carry, hidden=initial_hidden(batch),
+                        resets=jnp.ones(batch, bool), finished=jnp.zeros((batch, num_agents), bool))
 
 
 def _agent_outcomes(info, batch: int):
@@ -128,7 +165,10 @@ def advance(env, params, policy, net_params, key, rollout: RolloutState, restart
     record = Trajectory(obs=rollout.obs, actions=actions, log_probs=log_probs, values=values,
                         rewards=reward.reshape(batch, -1), dones=done, resets=rollout.resets,
                         masks=~rollout.finished, success=success)
-    rollout = RolloutState(obs=obs, carry=carry, hidden=hidden, resets=done, finished=finished & ~done[:, None])
+    resets = done
+    if env.meta_rl:  # the trial goes on: the recurrent state is kept, and the step just taken is seen
+        obs, resets = TrialObs(obs=obs, prev_action=actions, prev_reward=reward), jnp.zeros_like(done)
+    rollout = RolloutState(obs=obs, carry=carry, hidden=hidden, resets=resets, finished=finished & ~done[:, None])
     return rollout, record
 
 
@@ -207,6 +247,65 @@ def complete_episodes(env, params, policy, net_params, keys, levels, initial_hid
         lambda loop: (loop[0] < max_steps) & ~jnp.all(loop[4]), body, loop)
     active = jax.vmap(lambda level: jnp.sum(jnp.arange(num_agents) < env.active_agents(level)))(levels)
     return arrived, active, total, steps
+
+
+def complete_trials(env, params, policy, net_params, keys, levels, initial_hidden, episodes: int, max_steps: int):
+    """One trial of `episodes` consecutive episodes on each of a batch of levels (meta-RL envs): the
+    recurrent state is zeroed at the trial's start only, the policy sees the previous action and reward
+    (`TrialObs`), and an ended episode restarts on the same level; every env steps until all of them have
+    ended their trial's episodes (at most `episodes` × `max_steps` steps).
+
+    As in `complete_episodes`, each env draws its resets (episode e of the trial: fold_in(reset key, e)),
+    actions and dynamics from its own key [B], so a trial's outcome depends on its key and level only.
+    -> (success [B, E]: episode e reached the goal, return [B, E] of each episode, steps: the steps the
+    batch ran)."""
+    batch = keys.shape[0]
+    reset_base, step_base = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+    episode_keys = lambda episode: jax.vmap(jax.random.fold_in)(reset_base, episode)
+    # Every episode, the first included, starts in the loop's restart (one reset in the compiled program).
+    shapes = jax.eval_shape(jax.vmap(env.reset_to_level, (0, 0, None)), reset_base, levels, params)
+    obs, state = jax.tree.map(lambda shape: jnp.zeros(shape.shape, shape.dtype), shapes)
+    hidden = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), initial_hidden(1))
+
+    def step_one(t, key, state, obs, hidden):
+        key_policy, key_env = jax.random.split(jax.random.fold_in(key, t))
+        batch_of_one = lambda tree: jax.tree.map(lambda x: x[None], tree)
+        hidden, action, _, _ = policy(net_params, hidden, batch_of_one(obs), jnp.full((1,), t == 0), key_policy)
+        obs, state, reward, done, info = env.step(key_env, state, action[0], params)
+        return state, obs, hidden, action[0], reward, done, info["success"]
+
+    step_all = jax.vmap(step_one, in_axes=(None, 0, 0, 0, 0))
+
+    def body(loop):
+        t, carry, seen, hidden, starting, count, success, returns, running = loop
+        env_obs, carry = _restart_done(env, params, None, starting, seen.obs, carry, REPLAY, episode_keys(count))
+        state, env_obs, hidden, action, reward, done, won = step_all(t, step_base, carry.state,
+                                                                     seen.replace(obs=env_obs), hidden)
+        ended = done & (count < episodes)
+        running = running + reward
+        slot = ended[:, None] & (jnp.arange(episodes) == count[:, None])
+        success, returns = success | (slot & won[:, None]), jnp.where(slot, running[:, None], returns)
+        count = count + ended
+        seen = TrialObs(obs=env_obs, prev_action=action, prev_reward=reward)
+        return (t + 1, carry.replace(state=state), seen, hidden, ended & (count < episodes), count, success, returns,
+                jnp.where(done, 0.0, running))
+
+    loop = (jnp.int32(0), EnvCarry(state=state, level=levels), policy_obs(env, obs), hidden, jnp.ones(batch, bool),
+            jnp.zeros(batch, jnp.int32), jnp.zeros((batch, episodes), bool), jnp.zeros((batch, episodes), jnp.float32),
+            jnp.zeros(batch, jnp.float32))
+    steps, _, _, _, _, _, success, returns, _ = jax.lax.while_loop(
+        lambda loop: (loop[0] < episodes * max_steps) & jnp.any(loop[5] < episodes), body, loop)
+    return success, returns, steps
+
+
+def level_trials(env, params, policy, net_params, key, levels, level_ids, initial_hidden, episodes: int):
+    """One trial of `episodes` consecutive episodes on each level (meta-RL envs, `complete_trials`), the
+    trial on level i keyed by fold_in(key, level_ids[i]) -> `level_episodes`' shapes: (arrived [N, E]:
+    1 where episode e reached the goal, active [N]: 1, return [N, E])."""
+    keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
+    success, returns, _ = complete_trials(env, params, policy, net_params, keys, levels, initial_hidden, episodes,
+                                          params.max_steps)
+    return success.astype(jnp.int32), jnp.ones(success.shape[0], jnp.int32), returns
 
 
 def level_episodes(env, params, policy, net_params, key, levels, level_ids, initial_hidden, num_agents: int,

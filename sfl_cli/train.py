@@ -4,8 +4,11 @@ program (every function below is vmapped over a leading seed axis).
 Each update: the curriculum picks `num_envs` levels, every env starts a fresh episode on its level
 (recurrent state zeroed), the current policy acts for `num_steps` steps with auto-replay, and PPO
 updates on the rollout (unless the curriculum withholds the step: the robust methods); the curriculum
-may score the levels from the rollout's episode statistics (PLR, ACCEL). A curriculum's periodic phase
-(SFL's learnable-level collection) runs between updates with the current parameters and no gradients.
+may score the levels from the rollout's episode statistics (PLR, ACCEL). With `ppo.chunk_steps` (meta-RL,
+XLand) an update is a meta-update: its `num_steps`-step rollout (one trial per env) is cut into chunks,
+PPO steps on each chunk, and the next chunk goes on from where it ended, with the new parameters. A
+curriculum's periodic phase (SFL's learnable-level collection) runs between updates with the current
+parameters and no gradients.
 The host loop (`run`) times each phase, logs, evaluates on the hand-designed test set, checkpoints and
 resumes.
 """
@@ -74,13 +77,17 @@ def constrain(levels, sharding):
     return levels if sharding is None else jax.lax.with_sharding_constraint(levels, sharding)
 
 
-def agent_advantages(trajectory: rollout.Trajectory, final: rollout.RolloutState, last_value, gamma, lam):
+def agent_advantages(trajectory: rollout.Trajectory, final: rollout.RolloutState, last_value, gamma, lam,
+                     trial_return: bool = False):
     """GAE per agent of a rollout, bootstrapped from `last_value` (V after the last step) ->
     (agent_done, advantages, targets), each [T, B, A]. A robot that finishes before the episode ends is
-    done for its own return (no bootstrap past it)."""
+    done for its own return (no bootstrap past it). With `trial_return` (meta-RL) the return runs on
+    across the episodes of a trial, as in xland-minigrid's meta-RL baseline: an episode's end does not
+    cut it."""
     steps, batch, agents = trajectory.values.shape
     next_masks = jnp.concatenate([trajectory.masks[1:], ~final.finished[None]])
-    agent_done = trajectory.dones[..., None] | (trajectory.masks & ~next_masks)
+    episode_end = jnp.zeros_like(trajectory.dones) if trial_return else trajectory.dones
+    agent_done = episode_end[..., None] | (trajectory.masks & ~next_masks)
     flat = lambda x: x.reshape(steps, batch * agents)
     advantages, targets = ppo.gae(flat(trajectory.rewards), flat(trajectory.values), flat(agent_done),
                                   last_value.reshape(-1), gamma, lam)
@@ -103,8 +110,10 @@ class Trainer:
         self.policy = policy.make_policy(self.env, self.module, self.num_agents)
         self.curriculum = curricula.make(config["method"], self.env, self.env_params, config)
         settings = config["ppo"]
+        self.chunk_steps = settings.get("chunk_steps") or settings["num_steps"]  # runs written before chunks: absent
+        self.chunks = settings["num_steps"] // self.chunk_steps
         self.tx = ppo.make_optimizer(settings["lr"], settings["adam_eps"], settings["max_grad_norm"],
-                                     settings["anneal_lr"], settings["updates"], settings["epochs"],
+                                     settings["anneal_lr"], settings["updates"] * self.chunks, settings["epochs"],
                                      settings["minibatches"])
         self._init_seed = jax.jit(self._init_one)
         self.update = jax.jit(jax.vmap(self._update_one))
@@ -126,7 +135,7 @@ class Trainer:
         key_net, key_level, key_curriculum, key = jax.random.split(key, 4)
         level = self.env.sample_level(key_level, self.env_params)
         obs, _ = self.env.reset_to_level(key_level, level, self.env_params)
-        obs = jax.tree.map(lambda x: x[None], obs)  # a batch of one env
+        obs = rollout.policy_obs(self.env, jax.tree.map(lambda x: x[None], obs))  # a batch of one env
         actor_obs = jax.tree.map(lambda x: x[None], policy.flatten_agents(self.env, obs, 1))
         resets = jnp.ones((1, self.num_agents), bool)
         params = self.module.init(key_net, self.initial_hidden(1), actor_obs, resets)
@@ -136,18 +145,49 @@ class Trainer:
         return SeedState(train_state=train_state, curriculum=self.curriculum.init(key_curriculum), key=key)
 
     def _update_one(self, state: SeedState):
-        settings = self.config["ppo"]
-        num_envs, num_steps, agents = settings["num_envs"], settings["num_steps"], self.num_agents
+        num_envs, agents = self.config["ppo"]["num_envs"], self.num_agents
         key, key_levels, key_begin, key_collect, key_value, key_ppo = jax.random.split(state.key, 6)
-        params = state.train_state.params
         levels, curriculum_state = self.curriculum.levels_for_update(state.curriculum, key_levels, num_envs)
         levels = constrain(levels, self.env_sharding)
         start = rollout.begin(self.env, self.env_params, key_begin, levels, self.initial_hidden, agents)
+        gradient = self.curriculum.takes_gradient(curriculum_state)
+        if self.chunks == 1:
+            train_state, _, trajectory, advantages, losses = self._train_chunk(
+                state.train_state, start, (key_collect, key_value, key_ppo), gradient)
+        else:
+            # One meta-rollout in chunks. What the metrics and the curriculum read of each chunk is kept
+            # (concatenated along time: the statistics are those of the whole meta-rollout, with advantages
+            # bootstrapped at the end of each chunk, as PPO saw them); observations and actions are not.
+            def chunk(carry, keys):
+                train_state, chunk_start = carry
+                train_state, final, trajectory, advantages, losses = self._train_chunk(train_state, chunk_start, keys,
+                                                                                       gradient)
+                kept = trajectory.replace(obs=None, actions=None, log_probs=None, resets=None)
+                return (train_state, final), (kept, advantages, losses)
+
+            keys = jax.tree.map(lambda k: jax.random.split(k, self.chunks), (key_collect, key_value, key_ppo))
+            (train_state, _), (trajectory, advantages, losses) = jax.lax.scan(chunk, (state.train_state, start), keys)
+            trajectory, advantages = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (trajectory, advantages))
+            losses = jax.tree.map(jnp.mean, losses)
+        if self.curriculum.observes_rollout:
+            stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones, trajectory.masks, trajectory.success)
+            curriculum_state = self.curriculum.observe(curriculum_state, levels, stats)
+        metrics = {**losses, **self._rollout_metrics(trajectory, levels), **self.curriculum.diagnostics(curriculum_state)}
+        return SeedState(train_state=train_state, curriculum=curriculum_state, key=key), metrics
+
+    def _train_chunk(self, train_state: TrainState, start: rollout.RolloutState, keys, gradient):
+        """Roll the current policy `chunk_steps` steps on from `start`, then PPO on those steps from the
+        hidden state at `start` (kept unchanged where the curriculum withholds the gradient) ->
+        (train_state, final RolloutState, trajectory, advantages [T, B, A], losses)."""
+        settings = self.config["ppo"]
+        key_collect, key_value, key_ppo = keys
+        num_steps, num_envs, agents = self.chunk_steps, settings["num_envs"], self.num_agents
+        params = train_state.params
         final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_collect, start, num_steps)
         _, _, _, last_value = self.policy(params, final.hidden, final.obs, final.resets, key_value)
 
         agent_done, advantages, targets = agent_advantages(trajectory, final, last_value, settings["gamma"],
-                                                           settings["gae_lambda"])
+                                                           settings["gae_lambda"], trial_return=self.env.meta_rl)
         actors = lambda x: x.reshape((num_steps, num_envs * agents) + x.shape[3:])
         transitions = ppo.Transition(
             obs=jax.tree.map(actors, trajectory.obs) if self.env.agent_axis else trajectory.obs,
@@ -156,21 +196,18 @@ class Trainer:
             reward=actors(trajectory.rewards), done=actors(agent_done),
             reset=jnp.repeat(trajectory.resets, agents, axis=1), mask=actors(trajectory.masks).astype(jnp.float32),
         )
-        train_state, losses = ppo.update(key_ppo, state.train_state, start.hidden, transitions, actors(advantages),
-                                         actors(targets), settings["epochs"], settings["minibatches"],
-                                         settings["clip_eps"], settings["vf_coef"], settings["ent_coef"])
-        gradient = self.curriculum.takes_gradient(curriculum_state)
+        updated, losses = ppo.update(key_ppo, train_state, start.hidden, transitions, actors(advantages),
+                                     actors(targets), settings["epochs"], settings["minibatches"],
+                                     settings["clip_eps"], settings["vf_coef"], settings["ent_coef"])
         if gradient is not True:  # a traced choice per seed (robust methods): keep the old state where False
-            train_state = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), train_state, state.train_state)
-        if self.curriculum.observes_rollout:
-            stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones, trajectory.masks, trajectory.success)
-            curriculum_state = self.curriculum.observe(curriculum_state, levels, stats)
-        metrics = {**losses, **self._rollout_metrics(trajectory, levels), **self.curriculum.diagnostics(curriculum_state)}
-        return SeedState(train_state=train_state, curriculum=curriculum_state, key=key), metrics
+            updated = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), updated, train_state)
+        return updated, final, trajectory, advantages, losses
 
     def _rollout_metrics(self, trajectory: rollout.Trajectory, levels):
         """Returns and success of the episodes completed in the training rollout, and what the levels
-        trained on are like: their learnability under the current policy, walls, shortest path."""
+        trained on are like: their learnability under the current policy, and the mean of each of the env's
+        level metrics (walls and shortest path; XLand: rules, chain depth, ...) over the levels where it is
+        defined (not negative: -1 is "no path")."""
         team_reward = trajectory.rewards.mean(axis=-1)
 
         def episode_return(running, step):
@@ -185,9 +222,13 @@ class Trainer:
         per_level = jnp.sum(episode_success, axis=0) / jnp.maximum(jnp.sum(dones, axis=0), 1)
         seen = jnp.sum(dones, axis=0) > 0
         level_learnability = jnp.where(seen, scores.learnability(per_level), jnp.nan)
-        described = jax.vmap(lambda level: {"solvable": self.env.is_solvable(level, self.env_params),
-                                            **self.env.level_metrics(level, self.env_params)})(levels)
-        path = described["shortest_path"].astype(jnp.float32)
+        described = jax.vmap(lambda level: self.env.level_metrics(level, self.env_params))(levels)
+        solvable = jax.vmap(lambda level: self.env.is_solvable(level, self.env_params))(levels)
+
+        def defined_mean(value):
+            value = value.astype(jnp.float32)
+            return jnp.sum(jnp.where(value >= 0, value, 0)) / jnp.maximum(jnp.sum(value >= 0), 1)
+
         return {
             "episodes": completed,
             "mean_return": jnp.sum(returns) / jnp.maximum(completed, 1),
@@ -196,9 +237,8 @@ class Trainer:
             "levels_learnability_median": jnp.nanmedian(level_learnability),
             "levels_success_mean": jnp.nanmean(jnp.where(seen, per_level, jnp.nan)),
             "levels_success_median": jnp.nanmedian(jnp.where(seen, per_level, jnp.nan)),
-            "levels_n_walls": jnp.mean(described["n_walls"].astype(jnp.float32)),
-            "levels_shortest_path": jnp.sum(jnp.where(path >= 0, path, 0)) / jnp.maximum(jnp.sum(path >= 0), 1),
-            "levels_solvable": jnp.mean(described["solvable"].astype(jnp.float32)),
+            **{f"levels_{name}": defined_mean(value) for name, value in described.items()},
+            "levels_solvable": jnp.mean(solvable.astype(jnp.float32)),
         }
 
     def outcomes(self, params, key, levels, num_steps: int, max_episodes: int):

@@ -114,7 +114,7 @@ def test_cli_rejects_bad_plr_settings(run_cli, tmp_path, args, message):
 def test_presets_hold_the_published_and_the_paper_table_settings():
     published = dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_ratio=1.0,
                      prioritization="topk", temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")
-    for env in configuration.ENVS:
+    for env in configuration.ACCEL:
         for method in configuration.PLR_METHODS:
             assert configuration.preset(env, method)["plr"] == published
         assert configuration.preset(env, "accel")["accel"] == {"num_edits": 20}

@@ -5,6 +5,7 @@ from sfl_cli.agents.networks import (
     NETWORK_PRESETS,
     JaxNavActorCritic,
     MinigridActorCritic,
+    XLandActorCritic,
     flops_per_step,
     make_network,
 )
@@ -18,6 +19,7 @@ __all__ = [
     "MinigridActorCritic",
     "PPOConfig",
     "Transition",
+    "XLandActorCritic",
     "flops_per_step",
     "gae",
     "loss_fn",

@@ -1,12 +1,13 @@
 """Recurrent actor-critics of the published experiments (SPEC §4), time-major.
 
-Both networks map `(hidden [B...], obs [T, B...], resets bool [T, B...])` to
+Every network maps `(hidden [B...], obs [T, B...], resets bool [T, B...])` to
 `(new_hidden, distribution over [T, B...], value [T, B...])`. `resets[t]` is True where `obs[t]` is the
-first observation of an episode: the recurrent state is zeroed *before* that step is processed, which
-is the state `initial_hidden` gives. Layer order, activations and initialisation follow the published
-code (JaxUED's `maze_plr.py` ActorCritic for Minigrid, the SFL repository's `ActorCriticRNN` for JaxNav),
-including its orthogonal gain of 2 (not √2) on the first layer of each head. Layers the published code
-left at flax's defaults (the Minigrid conv and LSTM, the GRU) keep those defaults.
+first observation of an episode (of a trial, for XLand): the recurrent state is zeroed *before* that step
+is processed, which is the state `initial_hidden` gives. Layer order, activations and initialisation
+follow the published code (JaxUED's `maze_plr.py` ActorCritic for Minigrid, the SFL repository's
+`ActorCriticRNN` for JaxNav, xland-minigrid's meta-RL baseline `ActorCriticRNN` for XLand), including its
+orthogonal gain of 2 (not √2) on the first layer of each head. Layers the published code left at flax's
+defaults (the Minigrid conv and LSTM, the GRU, the embeddings) keep those defaults.
 
 Sizes are module fields, so a smaller network (`NETWORK_PRESETS["cpu"]`) is only different config.
 """
@@ -32,13 +33,18 @@ ACTOR_GAIN = 0.01
 CRITIC_GAIN = 1.0
 DIR_COUNT = 4
 CONV_KERNEL = 3
+XLAND_KERNEL = 2
+# xminigrid's NUM_ACTIONS, NUM_TILES and NUM_COLORS (tests check them): importing xminigrid.core.constants
+# creates jax arrays, which must not happen before `jax.distributed.initialize`.
+XLAND_ACTIONS, XLAND_TILES, XLAND_COLOURS = 6, 13, 12
 
 NETWORK_PRESETS = {
-    "published": {"minigrid": {}, "jaxnav": {}, "jaxnav-multi": {}},
+    "published": {"minigrid": {}, "jaxnav": {}, "jaxnav-multi": {}, "xland": {}},
     "cpu": {
         "minigrid": {"lstm_size": 64},
         "jaxnav": {"hidden_size": 64, "gru_size": 64, "head_size": 64},
         "jaxnav-multi": {"hidden_size": 64, "gru_size": 64, "head_size": 64},
+        "xland": {"gru_size": 64, "head_size": 64},
     },
 }
 
@@ -118,7 +124,46 @@ class JaxNavActorCritic(nn.Module):
         return jnp.zeros((batch_size, self.gru_size), jnp.float32)
 
 
-_NETWORKS = {"minigrid": MinigridActorCritic, "jaxnav": JaxNavActorCritic, "jaxnav-multi": JaxNavActorCritic}
+class XLandActorCritic(nn.Module):
+    """Meta-RL (obs: `rollout.TrialObs`): the symbolic view uint8 [T, B, 5, 5, 2] (tile, colour), each channel
+    embedded, then three 2×2 valid convolutions with ReLU and a flatten; ⊕ the embedded previous action ⊕
+    the previous reward; -> GRU -> actor and critic heads (Dense, tanh) -> 6 logits and a value.
+    Hidden: GRU state [B, gru_size]."""
+
+    embed_size: int = 16  # per view channel, and of the previous action
+    conv_features: tuple = (16, 32, 64)
+    gru_size: int = 1024
+    head_size: int = 256
+    num_actions: int = XLAND_ACTIONS
+
+    @nn.compact
+    def __call__(self, hidden, obs, resets):
+        view = obs.obs.astype(jnp.int32)
+        tiles = nn.Embed(XLAND_TILES, self.embed_size, name="tile_embed")(view[..., 0])
+        colours = nn.Embed(XLAND_COLOURS, self.embed_size, name="colour_embed")(view[..., 1])
+        image = jnp.concatenate([tiles, colours], axis=-1)
+        for index, features in enumerate(self.conv_features):
+            conv = nn.Conv(features, (XLAND_KERNEL, XLAND_KERNEL), padding="VALID", kernel_init=orthogonal(EMBED_GAIN),
+                           bias_init=constant(0.0), name=f"conv{index}")
+            image = nn.relu(conv(image))
+        image = image.reshape(*image.shape[:-3], -1)
+        action = nn.Embed(self.num_actions, self.embed_size, name="action_embed")(obs.prev_action)
+        embedding = jnp.concatenate([image, action, obs.prev_reward[..., None].astype(jnp.float32)], axis=-1)
+
+        hidden, embedding = reset_scan(nn.GRUCell(self.gru_size, name="gru"), hidden, embedding, resets)
+
+        actor = nn.tanh(_dense(self.head_size, HEAD_GAIN, "actor0")(embedding))
+        logits = _dense(self.num_actions, ACTOR_GAIN, "actor1")(actor)
+        critic = nn.tanh(_dense(self.head_size, HEAD_GAIN, "critic0")(embedding))
+        value = _dense(1, CRITIC_GAIN, "critic1")(critic)[..., 0]
+        return hidden, Categorical(logits=logits), value
+
+    def initial_hidden(self, batch_size: int):
+        return jnp.zeros((batch_size, self.gru_size), jnp.float32)
+
+
+_NETWORKS = {"minigrid": MinigridActorCritic, "jaxnav": JaxNavActorCritic, "jaxnav-multi": JaxNavActorCritic,
+             "xland": XLandActorCritic}
 
 
 def make_network(env_name: str, **network_config):
@@ -139,10 +184,20 @@ def _gru_macs(inputs, size):
 
 def flops_per_step(env_name: str, obs_dim: int | None = None, **network_config) -> int:
     """2 × multiply-accumulates of one forward step for one actor: the matrix products only (biases,
-    activations and the recurrent cells' elementwise gating are not counted). `obs_dim` is JaxNav's
+    activations, embedding look-ups and the recurrent cells' elementwise gating are not counted). `obs_dim` is JaxNav's
     observation length (default: the default env's 205)."""
     module, _ = make_network(env_name, **network_config)
-    if isinstance(module, MinigridActorCritic):
+    if isinstance(module, XLandActorCritic):
+        from sfl_cli.envs import xland
+
+        side, channels, conv = xland.VIEW, 2 * module.embed_size, 0
+        for features in module.conv_features:
+            side -= XLAND_KERNEL - 1
+            conv += side**2 * features * XLAND_KERNEL**2 * channels
+            channels = features
+        inputs = side**2 * channels + module.embed_size + 1
+        core, heads_in, out = conv + _gru_macs(inputs, module.gru_size), module.gru_size, module.num_actions
+    elif isinstance(module, MinigridActorCritic):
         conv_out = (VIEW - CONV_KERNEL + 1) ** 2
         conv = conv_out * module.conv_features * CONV_KERNEL**2 * 3
         direction = DIR_COUNT * module.dir_features

@@ -14,7 +14,8 @@ from sfl_cli.errors import SflError
 
 @app.command()
 def train(
-    env: Optional[str] = typer.Option(None, "--env", help="minigrid, jaxnav or jaxnav-multi."),
+    env: Optional[str] = typer.Option(None, "--env", help="minigrid, jaxnav, jaxnav-multi or xland (meta-RL on "
+                                      "XLand-Minigrid rulesets: dr, plr or sfl)."),
     method: str = typer.Option("sfl", "--method", help="Curriculum: sfl, dr (domain randomisation), plr, robust-plr, "
                                "accel, robust-accel, or perfect-regret (the oracle: SFL with score 1-p on solvable "
                                "levels only)."),
@@ -29,7 +30,8 @@ def train(
     config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file of overrides ([ppo] lr = 1e-4)."),
     sets: List[str] = typer.Option([], "--set", help="Override a config key, dotted: --set ppo.lr=1e-4, "
                                    "--set sfl.buffer_size=500, --set env.params.n_walls=30 (repeatable)."),
-    updates: Optional[int] = typer.Option(None, "--updates", help="Number of PPO updates (overrides the preset)."),
+    updates: Optional[int] = typer.Option(None, "--updates", help="Number of PPO updates (overrides the preset); "
+                                          "for xland, of meta-updates (each one PPO step per ppo.chunk_steps)."),
     time_budget: Optional[str] = typer.Option(None, "--time-budget", help="Stop cleanly after this wall time "
                                               "(e.g. 30m, 2h), for compute-matched comparisons; resumable."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/ENV-METHOD-TIMESTAMP)."),
@@ -59,7 +61,7 @@ def train(
         run_dir = resume
     else:
         if env is None:
-            raise SflError("give --env (minigrid, jaxnav or jaxnav-multi), or --resume RUN_DIR")
+            raise SflError("give --env (minigrid, jaxnav, jaxnav-multi or xland), or --resume RUN_DIR")
         overrides = parse_sets(sets)
         overrides.update({"seeds": str(seeds), "seed": str(seed)})
         if updates is not None:

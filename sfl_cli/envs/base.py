@@ -22,6 +22,10 @@ class Environment:
     name: ClassVar[str]
     num_agents: ClassVar[int] = 1
     agent_axis: ClassVar[bool] = False  # observations, actions and rewards carry a leading agent axis
+    # Meta-RL (XLand): a rollout or evaluation on a level is one trial of consecutive episodes, with the
+    # policy's recurrent state kept across them and the previous action and reward among its inputs
+    # (`sfl_cli.rollout.TrialObs`). Meta-RL envs are single-agent with discrete actions.
+    meta_rl: ClassVar[bool] = False
     Params: ClassVar[type]
     Level: ClassVar[type]
 

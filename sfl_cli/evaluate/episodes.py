@@ -4,6 +4,11 @@ Every episode has its own key, `fold_in(fold_in(pass_key, level_id), episode)`, 
 depends on that key and its level only (`rollout.complete_episodes`), so a level's result is the
 same whichever chunk, subset or batch size it is evaluated in: pass B of the worst 10% can later be
 extended to the worst 50% by evaluating only the new levels, and cached results stay valid.
+
+Meta-RL envs (XLand): the E episodes of a level are ONE trial of E consecutive episodes (the policy's
+recurrent state kept, the previous action and reward fed; `rollout.complete_trials`), keyed by
+`fold_in(pass_key, level_id)`; a level's success is the mean over the trial's episodes of "the goal was
+achieved", and pass B is an independent trial.
 """
 
 from __future__ import annotations
@@ -33,9 +38,9 @@ def num_agents_of(env_params) -> int:
 
 
 def chunk_size(count: int, episodes: int, num_agents: int) -> int:
-    """Levels per compiled call: at most ACTORS_PER_CHUNK actors, and chunks of equal size, so the last
-    one is hardly padded; a set smaller than one chunk is padded up to the next power of two (a few
-    shapes then serve every small subset)."""
+    """Levels per compiled call: at most ACTORS_PER_CHUNK actors (`episodes` copies × agents per level;
+    1 × 1 for a meta-RL trial), and chunks of equal size, so the last one is hardly padded; a set smaller
+    than one chunk is padded up to the next power of two (a few shapes then serve every small subset)."""
     largest = max(1, ACTORS_PER_CHUNK // (episodes * num_agents))
     if count <= largest:
         return min(largest, 1 << max(count - 1, 0).bit_length())
@@ -54,6 +59,8 @@ def _chunk_fn(module, env_name: str, env_params, episodes: int):
     hidden = lambda batch: module.initial_hidden(batch * agents)
 
     def run(net_params, key, levels, level_ids):
+        if env.meta_rl:
+            return rollout.level_trials(env, env_params, acting, net_params, key, levels, level_ids, hidden, episodes)
         return rollout.level_episodes(env, env_params, acting, net_params, key, levels, level_ids, hidden, agents,
                                       episodes)
 
@@ -65,9 +72,12 @@ def evaluate_levels(module, net_params, env_name: str, env_params, levels, level
     """Success (mean over episodes of the fraction of active agents that arrived) and mean team return
     per level of `levels` with policy `module`(`net_params`) -> (success [N], mean_return [N]), float64
     numpy. `on_chunk(levels_done)` after each compiled call."""
+    from sfl_cli import envs
+
     level_ids = np.asarray(level_ids, np.uint32)
     count = len(level_ids)
-    size = chunk_size(count, episodes, num_agents_of(env_params))
+    copies = 1 if envs.make(env_name).meta_rl else episodes
+    size = chunk_size(count, copies, num_agents_of(env_params))
     run = _chunk_fn(module, env_name, env_params, episodes)
     success, returns = np.zeros(count), np.zeros(count)
     for start in range(0, count, size):

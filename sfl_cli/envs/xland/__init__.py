@@ -5,6 +5,9 @@ xminigrid's own. The four-room layout (door places and colours), the objects' pl
 pose are drawn by xminigrid at every reset from the reset key, so a level fixes the task, not the map.
 Observations are xminigrid's symbolic 5x5 view, uint8 [5, 5, 2] (tile, colour); image observations
 are off. Success = the goal is achieved. Every ruleset counts as solvable (SPEC §3.3).
+
+XLand is a meta-RL env (`meta_rl`): training and evaluation roll one trial of consecutive episodes per
+ruleset, with the policy's recurrent state kept and the previous action and reward fed (`sfl_cli.rollout`).
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ def xminigrid_params(params: Params, ruleset: Level | None = None):
 class XLand(base.Environment):
     name = "xland"
     num_agents = 1
+    meta_rl = True
     num_actions = int(NUM_ACTIONS)  # forward, turn right, turn left, pick up, put down, toggle
     Params = Params
     Level = Level
