@@ -53,6 +53,15 @@ def _dense(features, gain, name):
     return nn.Dense(features, kernel_init=orthogonal(gain), bias_init=constant(0.0), name=name)
 
 
+def _categorical_heads(embedding, head_size: int, num_actions: int, activation):
+    """The discrete actor and critic heads (one hidden layer each), called inside a module's compact
+    `__call__`: -> (Categorical over `num_actions`, value)."""
+    actor = activation(_dense(head_size, HEAD_GAIN, "actor0")(embedding))
+    logits = _dense(num_actions, ACTOR_GAIN, "actor1")(actor)
+    critic = activation(_dense(head_size, HEAD_GAIN, "critic0")(embedding))
+    return Categorical(logits=logits), _dense(1, CRITIC_GAIN, "critic1")(critic)[..., 0]
+
+
 def _zero_where(resets, carry):
     return jax.tree.map(lambda c: jnp.where(resets[..., None], jnp.zeros_like(c), c), carry)
 
@@ -88,11 +97,7 @@ class MinigridActorCritic(nn.Module):
 
         hidden, embedding = reset_scan(nn.OptimizedLSTMCell(self.lstm_size, name="lstm"), hidden, embedding, resets)
 
-        actor = nn.relu(_dense(self.head_size, HEAD_GAIN, "actor0")(embedding))
-        logits = _dense(self.num_actions, ACTOR_GAIN, "actor1")(actor)
-        critic = nn.relu(_dense(self.head_size, HEAD_GAIN, "critic0")(embedding))
-        value = _dense(1, CRITIC_GAIN, "critic1")(critic)[..., 0]
-        return hidden, Categorical(logits=logits), value
+        return (hidden, *_categorical_heads(embedding, self.head_size, self.num_actions, nn.relu))
 
     def initial_hidden(self, batch_size: int):
         zeros = jnp.zeros((batch_size, self.lstm_size), jnp.float32)
@@ -152,11 +157,7 @@ class XLandActorCritic(nn.Module):
 
         hidden, embedding = reset_scan(nn.GRUCell(self.gru_size, name="gru"), hidden, embedding, resets)
 
-        actor = nn.tanh(_dense(self.head_size, HEAD_GAIN, "actor0")(embedding))
-        logits = _dense(self.num_actions, ACTOR_GAIN, "actor1")(actor)
-        critic = nn.tanh(_dense(self.head_size, HEAD_GAIN, "critic0")(embedding))
-        value = _dense(1, CRITIC_GAIN, "critic1")(critic)[..., 0]
-        return hidden, Categorical(logits=logits), value
+        return (hidden, *_categorical_heads(embedding, self.head_size, self.num_actions, nn.tanh))
 
     def initial_hidden(self, batch_size: int):
         return jnp.zeros((batch_size, self.gru_size), jnp.float32)
