@@ -36,6 +36,7 @@ else
   eval_levels=500; eval_episodes=10
   analysis=(--per-bin 50 --collect-batch 500 --collect-steps 2000 --max-batches 10 --copies 10 --steps 512)
 fi
+command -v sfl > /dev/null || { echo "run.sh: no sfl command on PATH; install sfl (README: Install) or activate its environment" >&2; exit 1; }
 mkdir -p "$out/runs" "$out/levels" "$out/results"
 
 say() { echo "[$(date +%H:%M:%S)] $*" >&2; }
