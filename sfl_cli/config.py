@@ -23,22 +23,27 @@ SFL_METHODS = ("sfl", "perfect-regret")  # configured by the `sfl` section
 PRESETS = ("paper", "paper-table", "cpu")
 # XLand (SPEC §2, §3.3): ACCEL has no ruleset editor, Perfect Regret no solvability check; the paper trains these.
 XLAND_METHODS = ("dr", "plr", "sfl")
-NULLABLE = ("ppo.chunk_steps",)  # keys whose value may be null (`--set KEY=null`)
+NULLABLE = ("ppo.chunk_steps", "probe.every", "run.step_budget")  # keys whose value may be null (`--set KEY=null`)
+ANNEAL_ON = ("optimizer_steps", "gradient_steps")
 
 # SPEC §4 (published settings). `chunk_steps`: null, one PPO step per update on its `num_steps` rollout; or
 # meta-RL (XLand): an update is one meta-rollout of `num_steps` steps cut into chunks of `chunk_steps`, with a
 # PPO step per chunk (the policy's and the envs' state carried from chunk to chunk).
 PPO = {
     "minigrid": dict(num_envs=256, num_steps=256, chunk_steps=None, updates=4500, epochs=4, minibatches=4, lr=2.5e-4,
-                     adam_eps=1e-5, anneal_lr=True, clip_eps=0.04, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
-                     vf_coef=0.5, max_grad_norm=0.5),
+                     adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99, gae_lambda=0.95,
+                     ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5),
     "jaxnav": dict(num_envs=256, num_steps=512, chunk_steps=None, updates=2250, epochs=4, minibatches=4, lr=2.5e-4,
-                   adam_eps=1e-5, anneal_lr=True, clip_eps=0.04, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
-                   vf_coef=0.5, max_grad_norm=0.5),
+                   adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99, gae_lambda=0.95,
+                   ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5),
+    # anneal_on: what the linear learning-rate anneal counts. `optimizer_steps` (JaxUED's behaviour): optax's step
+    # count, which a robust method's no-gradient update restores with the rest of the train state, so robust PLR
+    # (replay 0.5) ends at about 0.5x the initial lr; `gradient_steps`: every update advances the schedule, so the
+    # gradient steps actually taken anneal to 0 at the last update.
     # 298 meta-updates of 8192 envs × 4096 steps, each 128 PPO steps of 1 epoch × 16 minibatches on 32 steps.
     "xland": dict(num_envs=8192, num_steps=4096, chunk_steps=32, updates=298, epochs=1, minibatches=16, lr=1e-3,
-                  adam_eps=1e-8, anneal_lr=True, clip_eps=0.2, gamma=0.99, gae_lambda=0.95, ent_coef=0.01,
-                  vf_coef=0.5, max_grad_norm=0.5),
+                  adam_eps=1e-8, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.2, gamma=0.99, gae_lambda=0.95,
+                  ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5),
 }
 PPO["jaxnav-multi"] = {**PPO["jaxnav"], "updates": 22850}
 NETWORK = {
@@ -87,6 +92,9 @@ CPU = {
                "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 2000, "sfl.refresh_every": 25,
                "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 25},
 }
+# The probe at cpu scale: 64 levels (the published 256 would cost several times the training steps here).
+CPU["minigrid"].update({"probe.levels": 64, "probe.every": 20})
+CPU["jaxnav"].update({"probe.levels": 64, "probe.every": 100})
 CPU["jaxnav-multi"] = {**CPU["jaxnav"], "ppo.num_envs": 16}
 # XLand: meta-rollouts of 512 steps (one episode limit, so PLR scores every ruleset) in 16 chunks of 32; SFL
 # scores 256 rulesets over two episode limits every 2 meta-updates.
@@ -94,6 +102,7 @@ CPU["xland"] = {"ppo.num_envs": 64, "ppo.num_steps": 512, "ppo.chunk_steps": 32,
                 "ppo.minibatches": 4, "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 256,
                 "sfl.rollout_steps": 1014, "sfl.refresh_every": 2, "sfl.buffer_size": 64, "sfl.score_batch": 256,
                 "plr.capacity": 256}
+CPU["xland"].update({"probe.levels": 64, "probe.every": 10})
 # PLR scores a level only from completed episodes (SPEC §2): like the published num_steps, the cpu
 # rollouts of the PLR methods cover a whole episode limit, so every new level gets a score.
 CPU_PLR = {"minigrid": {"ppo.num_steps": 256}, "jaxnav": {"ppo.num_steps": 512},
@@ -120,7 +129,12 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
         "ppo": dict(PPO[env]),
         "network": dict(NETWORK[env]),
         "eval": {"every": 50, "episodes": 10},
-        "run": {"checkpoint_every": 50, "time_budget": ""},
+        # The probe (`train.Trainer.probe`): every `every` updates (null: eval.every), the current policy's success
+        # and learnability on `levels` levels drawn as the curriculum draws them, `episodes` episodes each.
+        "probe": {"every": None, "levels": 256, "episodes": 10},
+        # time_budget: training wall time without compilation, over every session of the run; step_budget:
+        # total_env_steps (training, scoring and evaluation env steps). Either stops the run, resumably.
+        "run": {"checkpoint_every": 50, "time_budget": "", "step_budget": None},
     }
     if method in SFL_METHODS:
         config["sfl"] = dict(SFL[env], **({"score": "perfect_regret"} if method == "perfect-regret" else {}))
@@ -151,8 +165,11 @@ def _parse(text: str, default: Any, key: str):
         if text.lower() in ("null", "none", ""):
             return None
         try:
-            return int(text)
-        except ValueError:
+            number = float(text)  # 1e9 reads as 1000000000
+            if number != int(number):
+                raise ValueError
+            return int(number)
+        except (ValueError, OverflowError):
             raise SflError(f"--set {key}={text!r}: expected an int or null")
     if not isinstance(text, str) or isinstance(default, str):
         return text
@@ -215,7 +232,20 @@ def resolve(env: str, method: str, preset_name: str = "paper", config_file=None,
         config = apply_overrides(config, load_toml(config_file))
     config = apply_overrides(config, overrides or {})
     envs.make(env, **config["env"]["params"])  # validates env params
+    if config["probe"]["every"] is None:
+        config["probe"]["every"] = config["eval"]["every"]
     validate(config)
+    return config
+
+
+def fill_defaults(config: dict) -> dict:
+    """A config read from a run written before a key existed, with that key's behaviour of the time
+    (no probe, no step budget, the optimizer-step anneal, no resume history)."""
+    config = copy.deepcopy(config)
+    config["ppo"].setdefault("anneal_on", ANNEAL_ON[0])
+    config.setdefault("probe", {"every": 0, "levels": 256, "episodes": 10})
+    config["run"].setdefault("step_budget", None)
+    config.setdefault("history", [])
     return config
 
 
@@ -230,6 +260,18 @@ def validate(config: dict) -> None:
                        f"or null")
     if config["seeds"] < 1:
         raise SflError(f"seeds must be at least 1, got {config['seeds']}")
+    if ppo.get("anneal_on", ANNEAL_ON[0]) not in ANNEAL_ON:
+        raise SflError(f"ppo.anneal_on must be one of {', '.join(ANNEAL_ON)}, got {ppo['anneal_on']!r}")
+    probe = config.get("probe")
+    if probe is not None:
+        for key in ("levels", "episodes"):
+            if probe[key] < 1:
+                raise SflError(f"probe.{key} must be at least 1, got {probe[key]}")
+        if probe["every"] is not None and probe["every"] < 0:
+            raise SflError(f"probe.every must be 0 (off) or positive, got {probe['every']}")
+    budget = config["run"].get("step_budget")
+    if budget is not None and budget < 1:
+        raise SflError(f"run.step_budget must be a positive number of env steps (or null), got {budget}")
     if "sfl" in config:
         sfl = config["sfl"]
         if not 0 <= sfl["buffer_fraction"] <= 1:

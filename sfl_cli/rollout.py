@@ -206,15 +206,16 @@ def episode_outcomes(env, params, policy, net_params, key, levels, initial_hidde
 
 
 # --- evaluation: one episode per environment, run to completion ------------------------------------
-def complete_episodes(env, params, policy, net_params, keys, levels, initial_hidden, num_agents: int, max_steps: int):
+def complete_episodes(env, params, policy, net_params, keys, levels, initial_hidden, num_agents: int, max_steps: int,
+                      per_agent: bool = False):
     """One episode on each of a batch of levels, without restarts: every env steps until all of them
     have ended (or `max_steps`, the env's time limit), so nothing is rolled out past the last finish.
 
     `keys` [B] are the episodes' own keys: each env draws its reset, its actions and its dynamics from
     its key alone (the policy is applied per env under `vmap`), so an episode's outcome depends on its
-    key and level only, not on the batch it ran in. -> (arrived [B]: agents that reached their goal,
-    active [B]: the level's active agents, team return [B]: summed over active agents / active agents,
-    steps: the steps the batch ran)."""
+    key and level only, not on the batch it ran in. -> (arrived [B]: agents that reached their goal
+    (`per_agent`: bool [B, A], which active agents did), active [B]: the level's active agents, team return
+    [B]: summed over active agents / active agents, steps: the steps the batch ran)."""
 
     def start_one(key, level):
         key_reset, key_steps = jax.random.split(key)
@@ -227,7 +228,7 @@ def complete_episodes(env, params, policy, net_params, keys, levels, initial_hid
         hidden, action, _, _ = policy(net_params, hidden, batch_of_one(obs), jnp.full((1,), t == 0), key_policy)
         obs, state, reward, done, info = env.step(key_env, state, jax.tree.map(lambda x: x[0], action), params)
         agents = jnp.arange(num_agents) < env.active_agents(level)
-        reached = jnp.sum(info["success"].reshape(-1) & agents, dtype=jnp.int32)
+        reached = info["success"].reshape(-1) & agents
         total = total + jnp.where(ended, 0.0, jnp.sum(jnp.where(agents, reward.reshape(-1), 0.0)) / jnp.sum(agents))
         arrived = jnp.where(done & ~ended, reached, arrived)
         return state, obs, hidden, ended | done, arrived, total
@@ -241,12 +242,12 @@ def complete_episodes(env, params, policy, net_params, keys, levels, initial_hid
         t, state, obs, hidden, ended, arrived, total = loop
         return (t + 1, *step_all(t, keys, levels, state, obs, hidden, ended, arrived, total))
 
-    loop = (jnp.int32(0), state, obs, hidden, jnp.zeros(batch, bool), jnp.zeros(batch, jnp.int32),
+    loop = (jnp.int32(0), state, obs, hidden, jnp.zeros(batch, bool), jnp.zeros((batch, num_agents), bool),
             jnp.zeros(batch, jnp.float32))
     steps, _, _, _, _, arrived, total = jax.lax.while_loop(
         lambda loop: (loop[0] < max_steps) & ~jnp.all(loop[4]), body, loop)
     active = jax.vmap(lambda level: jnp.sum(jnp.arange(num_agents) < env.active_agents(level)))(levels)
-    return arrived, active, total, steps
+    return (arrived if per_agent else jnp.sum(arrived, axis=-1, dtype=jnp.int32)), active, total, steps
 
 
 def complete_trials(env, params, policy, net_params, keys, levels, initial_hidden, episodes: int, max_steps: int):
@@ -298,25 +299,59 @@ def complete_trials(env, params, policy, net_params, keys, levels, initial_hidde
     return success, returns, steps
 
 
+@struct.dataclass
+class LevelOutcomes:
+    """E episodes of a policy on each of N levels (`level_outcomes`)."""
+
+    arrived: jax.Array  # bool [N, E, A]: agent a reached its goal in episode e (meta-RL: episode e of the trial, A = 1)
+    active: jax.Array  # bool [N, A]: the level's active agents
+    returns: jax.Array  # [N, E]: team return of each episode
+    env_steps: jax.Array  # int32: env steps simulated (every env of the batch on every step of its loop)
+
+    def agent_success(self):
+        """[N, A]: each agent's success rate over the episodes (0 for inactive agents)."""
+        return jnp.mean(self.arrived, axis=1) * self.active
+
+    def success(self):
+        """[N]: the mean over episodes of the fraction of active agents that arrived."""
+        return jnp.sum(self.agent_success(), axis=-1) / jnp.sum(self.active, axis=-1)
+
+
+def level_outcomes(env, params, policy, net_params, key, levels, level_ids, initial_hidden, num_agents: int,
+                   episodes: int) -> LevelOutcomes:
+    """`episodes` episodes on each level, all at once, run to completion, each depending only on its key
+    and level, not on the batch it ran in. Episode e of level i is keyed by fold_in(fold_in(key,
+    level_ids[i]), e) (`complete_episodes`); for meta-RL envs the E episodes are one trial keyed by
+    fold_in(key, level_ids[i]) (`complete_trials`)."""
+    level_keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
+    count = level_keys.shape[0]
+    if env.meta_rl:
+        success, returns, steps = complete_trials(env, params, policy, net_params, level_keys, levels, initial_hidden,
+                                                  episodes, params.max_steps)
+        return LevelOutcomes(arrived=success[..., None], active=jnp.ones((count, 1), bool), returns=returns,
+                             env_steps=steps * count)
+    keys = jax.vmap(lambda k: jax.vmap(jax.random.fold_in, (None, 0))(k, jnp.arange(episodes)))(level_keys)
+    keys = keys.reshape((-1,) + keys.shape[2:])
+    copies = jax.tree.map(lambda x: jnp.repeat(x, episodes, axis=0), levels)
+    arrived, active, returns, steps = complete_episodes(env, params, policy, net_params, keys, copies, initial_hidden,
+                                                        num_agents, params.max_steps, per_agent=True)
+    active = jnp.arange(num_agents) < active.reshape(-1, episodes)[:, :1]
+    return LevelOutcomes(arrived=arrived.reshape(count, episodes, num_agents), active=active,
+                         returns=returns.reshape(count, episodes), env_steps=steps * count * episodes)
+
+
 def level_trials(env, params, policy, net_params, key, levels, level_ids, initial_hidden, episodes: int):
-    """One trial of `episodes` consecutive episodes on each level (meta-RL envs, `complete_trials`), the
-    trial on level i keyed by fold_in(key, level_ids[i]) -> `level_episodes`' shapes: (arrived [N, E]:
-    1 where episode e reached the goal, active [N]: 1, return [N, E])."""
-    keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
-    success, returns, _ = complete_trials(env, params, policy, net_params, keys, levels, initial_hidden, episodes,
-                                          params.max_steps)
-    return success.astype(jnp.int32), jnp.ones(success.shape[0], jnp.int32), returns
+    """One trial of `episodes` consecutive episodes on each level (meta-RL envs, `level_outcomes`) ->
+    `level_episodes`' shapes: (arrived [N, E]: 1 where episode e reached the goal, active [N]: 1, return [N, E])."""
+    outcomes = level_outcomes(env, params, policy, net_params, key, levels, level_ids, initial_hidden, 1, episodes)
+    return outcomes.arrived[..., 0].astype(jnp.int32), jnp.ones(outcomes.active.shape[0], jnp.int32), outcomes.returns
 
 
 def level_episodes(env, params, policy, net_params, key, levels, level_ids, initial_hidden, num_agents: int,
                    episodes: int):
-    """`episodes` independent episodes on each level, all at once (`complete_episodes`), episode e of
-    level i keyed by fold_in(fold_in(key, level_ids[i]), e), so a level's outcome does not depend on the
-    batch it ran in -> (arrived [N, E], active [N], team return [N, E])."""
-    level_keys = jax.vmap(jax.random.fold_in, (None, 0))(key, level_ids)
-    keys = jax.vmap(lambda k: jax.vmap(jax.random.fold_in, (None, 0))(k, jnp.arange(episodes)))(level_keys)
-    keys = keys.reshape((-1,) + keys.shape[2:])
-    copies = jax.tree.map(lambda x: jnp.repeat(x, episodes, axis=0), levels)
-    arrived, active, returns, _ = complete_episodes(env, params, policy, net_params, keys, copies, initial_hidden,
-                                                    num_agents, params.max_steps)
-    return arrived.reshape(-1, episodes), active.reshape(-1, episodes)[:, 0], returns.reshape(-1, episodes)
+    """`episodes` independent episodes on each level (`level_outcomes`) -> (arrived [N, E]: agents that
+    arrived, active [N]: active agents, team return [N, E])."""
+    outcomes = level_outcomes(env, params, policy, net_params, key, levels, level_ids, initial_hidden, num_agents,
+                              episodes)
+    return (jnp.sum(outcomes.arrived, axis=-1, dtype=jnp.int32), jnp.sum(outcomes.active, axis=-1, dtype=jnp.int32),
+            outcomes.returns)

@@ -17,6 +17,7 @@ import importlib.metadata
 import json
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from flax import serialization
@@ -91,20 +92,27 @@ def load_params(run_dir, seed: int, template):
         raise SflError(f"{path} does not hold parameters of this network ({type(error).__name__})")
 
 
-def save_checkpoint(run_dir, states, update: int) -> None:
-    atomic.write_bytes(Path(run_dir) / CHECKPOINT, serialization.to_bytes({"update": update, "states": states}))
+def save_checkpoint(run_dir, states, update: int, ledger: dict | None = None) -> None:
+    """The train states at `update`, with the compute ledger's counters at that point (`train.run`)."""
+    data = {"update": update, "states": states}
+    if ledger is not None:
+        data["ledger"] = {key: np.asarray(value) for key, value in ledger.items()}
+    atomic.write_bytes(Path(run_dir) / CHECKPOINT, serialization.msgpack_serialize(serialization.to_state_dict(data)))
 
 
 def load_checkpoint(run_dir, template):
-    """-> (states, update) from the last complete checkpoint."""
+    """-> (states, update, ledger or None: a checkpoint written before the ledger) from the last complete
+    checkpoint."""
     path = Path(run_dir) / CHECKPOINT
     if not path.exists():
         raise SflError(f"{run_dir} has no checkpoint yet; start it again without --resume")
     try:
-        restored = serialization.from_bytes({"update": 0, "states": template}, path.read_bytes())
+        raw = serialization.msgpack_restore(path.read_bytes())
+        states = serialization.from_state_dict(template, raw["states"])
+        update = int(raw["update"])
     except Exception as error:
         raise SflError(f"{path} is corrupt or from another configuration ({type(error).__name__})")
-    return restored["states"], int(restored["update"])
+    return states, update, raw.get("ledger")
 
 
 def write_metrics(run_dir, rows: list[dict]) -> None:

@@ -112,12 +112,15 @@ class Trainer:
         settings = config["ppo"]
         self.chunk_steps = settings.get("chunk_steps") or settings["num_steps"]  # runs written before chunks: absent
         self.chunks = settings["num_steps"] // self.chunk_steps
+        self.anneal_on = settings.get("anneal_on", "optimizer_steps")
         self.tx = ppo.make_optimizer(settings["lr"], settings["adam_eps"], settings["max_grad_norm"],
                                      settings["anneal_lr"], settings["updates"] * self.chunks, settings["epochs"],
-                                     settings["minibatches"])
+                                     settings["minibatches"],
+                                     [(start * self.chunks, total * self.chunks) for start, total in schedule_plans(config)])
         self._init_seed = jax.jit(self._init_one)
         self.update = jax.jit(jax.vmap(self._update_one))
         self.refresh = jax.jit(jax.vmap(self._refresh_one))
+        self.probe = jax.jit(jax.vmap(self._probe_one, in_axes=(0, 0, None)))
         self.test_set = load_test_set(self.env.name)
         if self.test_set is not None:
             self.evaluate_test_set = jax.jit(jax.vmap(self._evaluate_test_set))
@@ -200,7 +203,10 @@ class Trainer:
                                      actors(targets), settings["epochs"], settings["minibatches"],
                                      settings["clip_eps"], settings["vf_coef"], settings["ent_coef"])
         if gradient is not True:  # a traced choice per seed (robust methods): keep the old state where False
-            updated = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), updated, train_state)
+            restored = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), updated, train_state)
+            if self.anneal_on == "gradient_steps":  # ... but the anneal goes on (see config.PPO)
+                restored = restored.replace(opt_state=ppo.keep_schedule_count(restored.opt_state, updated.opt_state))
+            updated = restored
         return updated, final, trajectory, advantages, losses
 
     def _rollout_metrics(self, trajectory: rollout.Trajectory, levels):
@@ -271,17 +277,46 @@ class Trainer:
         curriculum_state = self.curriculum.refresh(state.curriculum, key_refresh, evaluate)
         return state.replace(curriculum=curriculum_state, key=key)
 
-    def _evaluate_test_set(self, state: SeedState):
-        """Success rate per test level: `eval.episodes` episodes each, run at once to completion (the
-        evaluation engine of `sfl eval`), as the fraction of the level's active robots that arrived."""
+    def _evaluate_test_set(self, state: SeedState, seed):
+        """Success rate per test level: `eval.episodes` episodes each, run at once to completion, as the
+        fraction of the level's active robots that arrived, keyed as `sfl eval` keys them (`test_set_key`),
+        so the same parameters give the same numbers there -> (success [levels], env steps)."""
         test = self.test_set
-        key, _ = jax.random.split(state.key)  # evaluation never consumes the training stream
         acting = policy.make_policy(test.env, self.module, test.num_agents)
-        arrived, active, _ = rollout.level_episodes(
-            test.env, test.env_params, acting, state.train_state.params, jax.random.fold_in(key, 1), test.levels,
+        outcomes = rollout.level_outcomes(
+            test.env, test.env_params, acting, state.train_state.params, test_set_key(seed), test.levels,
             jnp.arange(len(test.names)), lambda batch: self.initial_hidden(batch, test.num_agents), test.num_agents,
             self.config["eval"]["episodes"])
-        return (arrived / active[:, None]).mean(axis=1)
+        return outcomes.success(), outcomes.env_steps
+
+    def probe_statistics(self, params, key, levels, valid, prefix: str = "probe"):
+        """Success and learnability (SPEC §1: summed over agents) of the policy `params` on `levels`, each
+        played `probe.episodes` episodes to completion, mean and median over the `valid` levels ->
+        ({prefix}_success_mean, _median, {prefix}_learnability_mean, _median; env steps)."""
+        outcomes = rollout.level_outcomes(self.env, self.env_params, self.policy, params, key, levels,
+                                          jnp.arange(valid.shape[0]), self.initial_hidden, self.num_agents,
+                                          self.config["probe"]["episodes"])
+        learnability = jnp.sum(scores.learnability(outcomes.agent_success()), axis=-1)
+        metrics = {}
+        for name, value in (("success", outcomes.success()), ("learnability", learnability)):
+            value = jnp.where(valid, value, jnp.nan)
+            metrics.update({f"{prefix}_{name}_mean": jnp.nanmean(value), f"{prefix}_{name}_median": jnp.nanmedian(value)})
+        return metrics, outcomes.env_steps
+
+    def _probe_one(self, state: SeedState, seed, update):
+        """The probe: one measurement of what any curriculum trains on. `probe.levels` levels drawn as the
+        curriculum draws its next update's (`Curriculum.probe_levels`), and a uniform sample of its buffer
+        (`buffer_sample`: probe_buffer_*), measured by `probe_statistics` with keys of their own
+        (`probe_key`: training draws nothing from them) -> (metrics, env steps)."""
+        key_levels, key_episodes, key_buffer, key_buffer_episodes = jax.random.split(probe_key(seed, update), 4)
+        count, params = self.config["probe"]["levels"], state.train_state.params
+        levels = self.curriculum.probe_levels(state.curriculum, key_levels, count)
+        metrics, steps = self.probe_statistics(params, key_episodes, levels, jnp.ones(count, bool))
+        sample = self.curriculum.buffer_sample(state.curriculum, key_buffer, count)
+        if sample is not None:
+            buffer_metrics, buffer_steps = self.probe_statistics(params, key_buffer_episodes, *sample, "probe_buffer")
+            metrics, steps = {**metrics, **buffer_metrics}, steps + buffer_steps
+        return metrics, steps
 
 
 @struct.dataclass
@@ -313,8 +348,30 @@ def load_test_set(env_name: str) -> TestSet | None:
     return TestSet(names=names, env=env, env_params=params, num_agents=num_agents, levels=levels)
 
 
+def test_set_key(seed):
+    """The key of the test-set episodes of training seed `seed` (`sfl eval` and the trainer's `test_success`)."""
+    from sfl_cli.evaluate import episodes
+
+    return episodes.pass_key(seed, "test")
+
+
+def probe_key(seed, update):
+    from sfl_cli.evaluate import episodes
+
+    return jax.random.fold_in(episodes.pass_key(seed, "probe"), update)
+
+
 def env_steps_per_update(config: dict) -> int:
     return config["ppo"]["num_envs"] * config["ppo"]["num_steps"]
+
+
+def schedule_plans(config: dict) -> list[tuple[int, int]]:
+    """[(from_update, total_updates)]: the run's first length and each change of it at a resume
+    (`ppo.lr_schedule`), from config["history"]."""
+    history = config.get("history", [])
+    first = history[0]["updates_before"] if history else config["ppo"]["updates"]
+    return [(0, first)] + [(entry["from_update"], entry["updates_total"]) for entry in history
+                           if entry["updates_total"] != entry["updates_before"]]
 
 
 def parse_duration(text: str) -> float | None:
@@ -340,6 +397,73 @@ def parse_duration(text: str) -> float | None:
     return total
 
 
+RESUME_OPTIONS = ("updates", "time_budget", "step_budget")
+
+
+def resume_config(run_dir, updates: int | None = None, time_budget: str | None = None,
+                  step_budget: int | None = None) -> dict:
+    """The config `--resume` continues `run_dir` with: its own, with a new total of updates (extending the
+    run, the lr anneal re-planned from the update it resumes at: `schedule_plans`) or budgets, and this
+    resume appended to its `history`. Writes nothing."""
+    import datetime
+
+    from sfl_cli import config as configuration, runs
+    from sfl_cli.errors import SflError
+
+    run_dir = Path(run_dir)
+    stored = runs.read_config(run_dir)
+    versions = stored.pop("versions", None)
+    config = configuration.fill_defaults(stored)
+    status_path = run_dir / runs.STATUS
+    done = runs.read_json(status_path).get("updates_done", 0) if status_path.exists() else 0
+    before = config["ppo"]["updates"]
+    if updates is not None:
+        if updates <= done:
+            raise SflError(f"--updates {updates} is not more than the {done} updates {run_dir} has done; give a total "
+                           f"above {done} to extend it")
+        config["ppo"]["updates"] = updates
+    if time_budget is not None:
+        parse_duration(time_budget)
+        config["run"]["time_budget"] = time_budget
+    if step_budget is not None:
+        config["run"]["step_budget"] = step_budget
+    configuration.validate(config)
+    options = {name: value for name, value in (("updates", updates), ("time_budget", time_budget),
+                                               ("step_budget", step_budget)) if value is not None}
+    config["history"].append({"from_update": done, "updates_before": before, "updates_total": config["ppo"]["updates"],
+                              "options": options, "time": datetime.datetime.now(datetime.timezone.utc).isoformat(
+                                  timespec="seconds")})
+    if versions is not None:
+        config["versions"] = versions
+    return config
+
+
+def cost_per_update(config: dict) -> dict:
+    """Env steps per update by the ledger's definitions (`run`), from the config alone (nothing is
+    compiled): train; scoring averaged over a refresh period; evaluation (test set and probe) averaged over
+    their periods, at most (every episode is counted at the env's step limit; it ends sooner when it
+    finishes)."""
+    env = envs.make(config["env"]["name"], **config["env"]["params"])
+    params = env.default_params
+    curriculum = curricula.make(config["method"], env, params, config)
+    every = curriculum.refresh_every
+    scoring = curriculum.scoring_env_steps / every if every else 0.0
+    evaluation = 0.0
+    test = load_test_set(env.name)
+    if test is not None and config["eval"]["every"]:
+        evaluation += len(test.names) * config["eval"]["episodes"] * test.env_params.max_steps / config["eval"]["every"]
+    probe = config.get("probe", {})
+    if probe.get("every"):
+        state = jax.eval_shape(curriculum.init, jax.random.PRNGKey(0))
+        sample = jax.eval_shape(lambda state: curriculum.buffer_sample(state, jax.random.PRNGKey(0), probe["levels"]),
+                                state)
+        levels = probe["levels"] + (0 if sample is None else sample[1].shape[0])
+        evaluation += levels * probe["episodes"] * params.max_steps / probe["every"]
+    train = env_steps_per_update(config)
+    return {"train_env_steps": train, "scoring_env_steps": scoring, "eval_env_steps_at_most": evaluation,
+            "total_env_steps_at_most": train + scoring + evaluation}
+
+
 _TRAINERS: dict[str, Trainer] = {}
 
 
@@ -348,17 +472,76 @@ def trainer_for(config: dict) -> Trainer:
     the host-side `run` settings are not part of the program."""
     import json
 
-    compiled = {k: v for k, v in config.items() if k not in ("seed", "seeds", "run")}
+    compiled = {k: v for k, v in config.items() if k not in ("seed", "seeds", "run", "history")}
     compiled["shard_envs"] = env_batch_sharding(config) is not None
     compiled["eval"] = {k: v for k, v in config["eval"].items() if k != "every"}
+    compiled["probe"] = {k: v for k, v in config.get("probe", {}).items() if k != "every"}
+    compiled["schedule"] = schedule_plans(config)
     key = json.dumps(compiled, sort_keys=True)
     if key not in _TRAINERS:
         _TRAINERS[key] = Trainer(config)
     return _TRAINERS[key]
 
 
+class CompileClock:
+    """Seconds JAX spends tracing, lowering and compiling, from its monitoring events (the union of their
+    time spans, so nested traces count once): training wall time is measured without them."""
+
+    EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+              "/jax/core/compile/backend_compile_duration")
+    spans: list = []
+    _listening = False
+
+    @classmethod
+    def start(cls):
+        if not cls._listening:
+            jax.monitoring.register_event_time_span_listener(cls._record)
+            cls._listening = True
+
+    @classmethod
+    def _record(cls, event, start, end, **_):
+        if event in cls.EVENTS:
+            cls.spans.append((start, end))
+
+    @classmethod
+    def seconds_between(cls, begin: float, end: float) -> float:
+        total, reach = 0.0, begin
+        for span_start, span_end in sorted(cls.spans):
+            span_start, span_end = max(span_start, reach), min(span_end, end)
+            if span_end > span_start:
+                total, reach = total + span_end - span_start, span_end
+        return total
+
+
+LEDGER = ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps", "wall_seconds",
+          "compile_seconds")
+
+
+def _restored_ledger(saved, rows: list[dict], seeds: int) -> dict:
+    """The ledger at a checkpoint: as saved with it, else (a run written before the ledger) the last kept
+    metrics row's counters, else zeros."""
+    if saved is not None:
+        return {"train_env_steps": int(saved["train_env_steps"]), "scoring_env_steps": int(saved["scoring_env_steps"]),
+                "eval_env_steps": np.asarray(saved["eval_env_steps"], np.int64).reshape(seeds),
+                "wall_seconds": float(saved["wall_seconds"]), "compile_seconds": float(saved["compile_seconds"])}
+    last = [row for row in rows if row["update"] == rows[-1]["update"]] if rows else []
+    if last and "total_env_steps" in last[0]:
+        return {"train_env_steps": int(last[0]["train_env_steps"]), "scoring_env_steps": int(last[0]["scoring_env_steps"]),
+                "eval_env_steps": np.array([row["eval_env_steps"] for row in last], np.int64),
+                "wall_seconds": float(last[0]["wall_seconds"]), "compile_seconds": float(last[0]["compile_seconds"])}
+    return {"train_env_steps": 0, "scoring_env_steps": 0, "eval_env_steps": np.zeros(seeds, np.int64),
+            "wall_seconds": 0.0, "compile_seconds": 0.0}
+
+
 def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) -> dict:
     """Train (or continue) the run in `run_dir`; returns its final status.
+
+    The compute ledger: every metrics row (per update and seed) carries the cumulative `train_env_steps`
+    (the rollouts PPO trains on, a robust method's withheld ones too), `scoring_env_steps` (rolled only to
+    score or select levels: SFL's collection), `eval_env_steps` (the test set and the probe), their sum
+    `total_env_steps`, `wall_seconds` (training wall time without compilation, over every session of
+    the run) and `compile_seconds`; `env_steps` is `train_env_steps` (its name before the ledger).
+    `run.time_budget` counts `wall_seconds`, `run.step_budget` the largest seed's `total_env_steps`.
 
     `on_update(update, total, row)` is called after every update (progress bars); `log(text)` gets
     the few lines worth telling a person (time estimate, checkpoints)."""
@@ -366,54 +549,93 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
 
     from sfl_cli import runs
 
+    CompileClock.start()
+    session_start = time.time()
     run_dir = Path(run_dir)
     trainer = trainer_for(config)
     seeds = [config["seed"] + i for i in range(config["seeds"])]
+    seed_array = jnp.array(seeds, jnp.int32)
     states = trainer.init(seed_keys(config))
-    update, rows = 0, []
+    update, rows, saved_ledger = 0, [], None
     if resume:
-        states, update = runs.load_checkpoint(run_dir, jax.device_get(states))
+        states, update, saved_ledger = runs.load_checkpoint(run_dir, jax.device_get(states))
     states = shard_seeds(states)
     if resume:
         rows = [row for row in runs.read_metrics(run_dir) if row["update"] < update]
         log(f"resuming {run_dir} at update {update}")
+    ledger = _restored_ledger(saved_ledger, rows, len(seeds))
+    prior_wall, prior_compile = ledger["wall_seconds"], ledger["compile_seconds"]
     total = config["ppo"]["updates"]
     budget = parse_duration(config["run"]["time_budget"])
+    step_budget = config["run"].get("step_budget")
     every = trainer.curriculum.refresh_every
     eval_every, checkpoint_every = config["eval"]["every"], config["run"]["checkpoint_every"]
-    started = time.perf_counter()
+    probe_every = config.get("probe", {}).get("every") or 0
     status = {"updates_done": update, "updates_total": total, "state": "running",
               "devices": [str(device) for device in jax.devices()], "sharding": sharding_mode(config)}
 
+    def clock():
+        now = time.time()
+        compiling = CompileClock.seconds_between(session_start, now)
+        ledger["compile_seconds"] = prior_compile + compiling
+        ledger["wall_seconds"] = prior_wall + (now - session_start) - compiling
+
+    def counters(index: int) -> dict:
+        evaluation = int(ledger["eval_env_steps"][index])
+        return {"train_env_steps": ledger["train_env_steps"], "scoring_env_steps": ledger["scoring_env_steps"],
+                "eval_env_steps": evaluation,
+                "total_env_steps": ledger["train_env_steps"] + ledger["scoring_env_steps"] + evaluation,
+                "wall_seconds": ledger["wall_seconds"], "compile_seconds": ledger["compile_seconds"]}
+
     def save(state_name: str):
-        status.update(updates_done=update, state=state_name, elapsed_seconds=time.perf_counter() - started)
+        clock()
+        largest = int(np.argmax(ledger["eval_env_steps"]))
+        status.update(updates_done=update, state=state_name, **counters(largest),
+                      elapsed_seconds=ledger["wall_seconds"] + ledger["compile_seconds"],
+                      time_budget=config["run"]["time_budget"] or None, step_budget=step_budget)
         host_states = distributed.to_host(states)  # every host takes part; host 0 writes
         if not distributed.is_writer():
             return
-        runs.save_checkpoint(run_dir, host_states, update)
+        runs.save_checkpoint(run_dir, host_states, update, ledger)
         for index, seed in enumerate(seeds):
             runs.save_params(run_dir, seed, jax.tree.map(lambda x: x[index], host_states.train_state.params))
         runs.write_metrics(run_dir, rows)
         runs.write_json(run_dir / runs.STATUS, status)
 
-    while update < total:
+    def out_of_budget() -> bool:
+        spent_steps = max(counters(index)["total_env_steps"] for index in range(len(seeds)))
+        return ((budget is not None and ledger["wall_seconds"] >= budget)
+                or (step_budget is not None and spent_steps >= step_budget))
+
+    stop = distributed.agree(out_of_budget())  # only a resumed run can be: nothing of this session counted yet
+    while update < total and not stop:
         timings = {"time_refresh": 0.0}
         if every and update % every == 0:
             tick = time.perf_counter()
             states = jax.block_until_ready(trainer.refresh(states))
             timings["time_refresh"] = time.perf_counter() - tick
+            ledger["scoring_env_steps"] += trainer.curriculum.scoring_env_steps
         tick = time.perf_counter()
         states, metrics = jax.block_until_ready(trainer.update(states))
         timings["time_update"] = time.perf_counter() - tick
+        steps = env_steps_per_update(config)
+        ledger["train_env_steps"] += steps
         metrics = distributed.to_host(metrics)
         test = None
         if eval_every and trainer.test_set is not None and (update + 1) % eval_every == 0:
             tick = time.perf_counter()
-            test = distributed.to_host(trainer.evaluate_test_set(states))
+            test, test_steps = distributed.to_host(trainer.evaluate_test_set(states, seed_array))
+            ledger["eval_env_steps"] = ledger["eval_env_steps"] + np.asarray(test_steps, np.int64)
             timings["time_eval"] = time.perf_counter() - tick
-        steps = env_steps_per_update(config)
+        if probe_every and (update + 1) % probe_every == 0:
+            tick = time.perf_counter()
+            probed, probe_steps = distributed.to_host(trainer.probe(states, seed_array, jnp.int32(update)))
+            metrics = {**metrics, **probed}
+            ledger["eval_env_steps"] = ledger["eval_env_steps"] + np.asarray(probe_steps, np.int64)
+            timings["time_probe"] = time.perf_counter() - tick
+        clock()
         for index, seed in enumerate(seeds):
-            row = {"update": update, "seed": seed, "env_steps": (update + 1) * steps,
+            row = {"update": update, "seed": seed, "env_steps": ledger["train_env_steps"], **counters(index),
                    **{name: float(value[index]) for name, value in metrics.items()}, **timings,
                    "steps_per_second": steps * len(seeds) / (timings["time_update"] + timings["time_refresh"])}
             if test is not None:
@@ -427,13 +649,14 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                 f"{per_update * total / 3600:.1f} h on this CPU (try --preset cpu)")
         if on_update is not None:
             on_update(update, total, rows[-len(seeds)])
-        out_of_time = distributed.agree(budget is not None and time.perf_counter() - started >= budget)
-        if update % checkpoint_every == 0 or update == total or out_of_time:
+        stop = distributed.agree(out_of_budget())
+        if update % checkpoint_every == 0 or update == total or stop:
             save("running")
-        if out_of_time:
-            log(f"time budget reached after {update} of {total} updates; continue with --resume")
-            break
     finished = update >= total
+    if stop and not finished:
+        spent = (f"{ledger['wall_seconds']:.0f} s of training wall time" if budget is not None and
+                 ledger["wall_seconds"] >= budget else f"{max(counters(i)['total_env_steps'] for i in range(len(seeds))):,} env steps")
+        log(f"budget reached ({spent}) after {update} of {total} updates; continue with --resume")
     save("finished" if finished else "stopped")
     host_curricula = distributed.to_host(states.curriculum)
     for index, seed in enumerate(seeds if distributed.is_writer() else []):

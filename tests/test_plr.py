@@ -90,7 +90,7 @@ def test_the_buffer_state_round_trips_through_a_checkpoint(cli_run, tmp_path):
     for _ in range(3):
         states, _ = trainer.update(states)
     runs.save_checkpoint(tmp_path, states, 3)
-    restored, update = runs.load_checkpoint(tmp_path, jax.device_get(trainer.init(train.seed_keys(config))))
+    restored, update, _ = runs.load_checkpoint(tmp_path, jax.device_get(trainer.init(train.seed_keys(config))))
     assert update == 3 and int(restored.curriculum.buffer.size[0]) == 4
     for a, b in zip(jax.tree.leaves(states.curriculum), jax.tree.leaves(restored.curriculum)):
         np.testing.assert_array_equal(a, b)  # -inf scores and R_max of empty slots included

@@ -7,7 +7,8 @@ from sfl_cli import config as configuration, runs, train
 
 TINY = {"ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.updates": "4", "ppo.epochs": "1", "ppo.minibatches": "2",
         "sfl.num_levels": "8", "sfl.score_batch": "8", "sfl.buffer_size": "2", "sfl.rollout_steps": "12",
-        "sfl.refresh_every": "2", "eval.every": "0", "eval.episodes": "1", "run.checkpoint_every": "1"}
+        "sfl.refresh_every": "2", "eval.every": "0", "eval.episodes": "1", "probe.every": "0",
+        "run.checkpoint_every": "1"}
 TINY_NETWORK = {"minigrid": {"network.lstm_size": "8", "network.head_size": "8"},
                 "jaxnav": {"network.hidden_size": "8", "network.gru_size": "8", "network.head_size": "8"}}
 TINY_NETWORK["jaxnav-multi"] = TINY_NETWORK["jaxnav"]

@@ -12,6 +12,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -63,12 +64,41 @@ def gae(rewards, values, dones, last_value, gamma, lam):
     return advantages, advantages + values
 
 
-def make_optimizer(lr, adam_eps, max_grad_norm, anneal_lr, total_updates, epochs, minibatches):
+def lr_schedule(lr: float, steps_per_update: int, plans):
+    """The linear anneal to 0, as a function of the optimizer step count. `plans` [(from_update, total_updates)]:
+    the run's first plan (0, U) and each change of its length at a resume (`--resume --updates N`): from
+    that update on, lr falls linearly from its value there to 0 at the new total, so the finished part is
+    unchanged. One plan is optax's linear schedule."""
+    (_, total), *changes = plans
+    if not changes:
+        return optax.linear_schedule(lr, 0.0, total * steps_per_update)
+    knots, values = [0.0, float(total * steps_per_update)], [lr, 0.0]
+    for start, total in changes:
+        at = float(start * steps_per_update)
+        value = float(np.interp(at, knots, values))
+        kept = [i for i, knot in enumerate(knots) if knot < at]
+        knots = [knots[i] for i in kept] + [at, float(total * steps_per_update)]
+        values = [values[i] for i in kept] + [value, 0.0]
+    knots, values = jnp.asarray(knots), jnp.asarray(values)
+    return lambda count: jnp.interp(count, knots, values)
+
+
+def make_optimizer(lr, adam_eps, max_grad_norm, anneal_lr, total_updates, epochs, minibatches, plans=None):
     """Adam after global-norm clipping; with `anneal_lr`, lr falls linearly to 0 over every optimizer step
-    of the run (total_updates × epochs × minibatches)."""
+    of the run (total_updates × epochs × minibatches; `plans`: see `lr_schedule`)."""
     if anneal_lr:
-        lr = optax.linear_schedule(lr, 0.0, total_updates * epochs * minibatches)
+        lr = lr_schedule(lr, epochs * minibatches, plans or [(0, total_updates)])
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(lr, eps=adam_eps))
+
+
+def keep_schedule_count(restored, stepped):
+    """The optimizer state `restored` with the learning-rate schedule's step count of `stepped`
+    (`ppo.anneal_on=gradient_steps`: a withheld update still advances the anneal)."""
+    if isinstance(restored, optax.ScaleByScheduleState):
+        return stepped
+    if type(restored) is tuple:  # optax.chain's state; named tuples are states of their own
+        return tuple(keep_schedule_count(a, b) for a, b in zip(restored, stepped))
+    return restored
 
 
 def _masked_mean(x, mask, count):

@@ -138,7 +138,13 @@ def print_run(summary: dict) -> None:
     status = summary["status"]
     if status:
         table.add_row("updates", f"{status['updates_done']} / {status['updates_total']} ({status['state']})")
-        table.add_row("elapsed", f"{status.get('elapsed_seconds', 0):.0f} s")
+        if "wall_seconds" in status:  # the compute ledger (runs written before it have elapsed_seconds only)
+            table.add_row("training wall time (no compilation)", f"{status['wall_seconds']:.0f} s")
+            table.add_row("compilation", f"{status['compile_seconds']:.0f} s")
+            for key in ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps"):
+                table.add_row(key, f"{status[key]:,}")
+        else:
+            table.add_row("elapsed", f"{status.get('elapsed_seconds', 0):.0f} s")
     for key, value in summary.get("last_update", {}).items():
         if key in ("mean_return", "success_rate", "test_success", "env_steps", "steps_per_second", "entropy",
                    "levels_learnability_mean", "buffer_score_mean"):

@@ -12,31 +12,51 @@ from sfl_cli.cli.common import app, parse_sets, print_json, print_run, progress_
 from sfl_cli.errors import SflError
 
 
+RUN_DEFINING = {"--env": "env", "--method": "method", "--score": "score", "--preset": "preset", "--seeds": "seeds",
+                "--seed": "seed", "--config": "config_file", "--set": "sets"}
+
+
 @app.command()
 def train(
     env: Optional[str] = typer.Option(None, "--env", help="minigrid, jaxnav, jaxnav-multi or xland (meta-RL on "
                                       "XLand-Minigrid rulesets: dr, plr or sfl)."),
-    method: str = typer.Option("sfl", "--method", help="Curriculum: sfl, dr (domain randomisation), plr, robust-plr, "
-                               "accel, robust-accel, or perfect-regret (the oracle: SFL with score 1-p on solvable "
-                               "levels only)."),
+    method: Optional[str] = typer.Option(None, "--method", help="Curriculum (default sfl): sfl, dr (domain "
+                                         "randomisation), plr, robust-plr, accel, robust-accel, or perfect-regret (the "
+                                         "oracle: SFL with score 1-p on solvable levels only)."),
     score: Optional[str] = typer.Option(None, "--score", help="Level score. plr, robust-plr, accel, robust-accel: "
                                         "maxmc (default), pvl, l1, learnability, peak:P (0<P<1), uniform, linear0, "
-                                        "linear1. sfl: learnability (default), peak:P, uniform, linear0, linear1, "
-                                        "perfect_regret (1-p; the perfect-regret default)."),
-    preset: str = typer.Option("paper", "--preset", help="paper (published settings), paper-table (the paper's "
-                               "table where it differs), or cpu (small, learns on a laptop CPU; not the paper's)."),
-    seeds: int = typer.Option(1, "--seeds", help="Seeds trained together in one compiled program."),
-    seed: int = typer.Option(0, "--seed", help="First seed; seed i of the run is SEED + i."),
+                                        "linear1. sfl: learnability (default), maxmc, pvl, l1, peak:P, uniform, "
+                                        "linear0, linear1, perfect_regret (1-p; the perfect-regret default)."),
+    preset: Optional[str] = typer.Option(None, "--preset", help="paper (default: the published settings), "
+                                         "paper-table (the paper's table where it differs), or cpu (small, learns on "
+                                         "a laptop CPU; not the paper's)."),
+    seeds: Optional[int] = typer.Option(None, "--seeds", help="Seeds trained together in one compiled program "
+                                        "(default 1)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="First seed (default 0); seed i of the run is SEED + i."),
     config_file: Optional[Path] = typer.Option(None, "--config", help="TOML file of overrides ([ppo] lr = 1e-4)."),
     sets: List[str] = typer.Option([], "--set", help="Override a config key, dotted: --set ppo.lr=1e-4, "
                                    "--set sfl.buffer_size=500, --set env.params.n_walls=30 (repeatable)."),
     updates: Optional[int] = typer.Option(None, "--updates", help="Number of PPO updates (overrides the preset); "
-                                          "for xland, of meta-updates (each one PPO step per ppo.chunk_steps)."),
-    time_budget: Optional[str] = typer.Option(None, "--time-budget", help="Stop cleanly after this wall time "
-                                              "(e.g. 30m, 2h), for compute-matched comparisons; resumable."),
+                                          "for xland, of meta-updates (each one PPO step per ppo.chunk_steps). With "
+                                          "--resume: the run's new total, above the updates done (extends a finished "
+                                          "run; the lr anneal goes on from its current value to 0 at the new total)."),
+    time_budget: Optional[str] = typer.Option(None, "--time-budget", help="Stop cleanly once the run has trained "
+                                              "this long (e.g. 30m, 2h): training wall time without compilation, "
+                                              "summed over every session of the run (wall_seconds); resumable."),
+    step_budget: Optional[float] = typer.Option(None, "--step-budget", metavar="N", help="Stop cleanly at the first "
+                                                "update where total_env_steps (training, scoring and evaluation env "
+                                                "steps) reaches N (e.g. 5e7): the compute-matched comparison; "
+                                                "resumable."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/ENV-METHOD-TIMESTAMP)."),
-    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory after a kill."),
-    as_json: bool = typer.Option(False, "--json", help="Print the final status as JSON on stdout."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory (after a kill, "
+                                          "a budget stop, or to extend it with --updates). Only --updates, "
+                                          "--time-budget and --step-budget may change; options that change what "
+                                          "the run is are refused."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Resolve and validate everything, print the resolved "
+                                 "config and the env steps per update by the ledger's definitions (train, "
+                                 "scoring and at most eval, averaged over their periods); write and compile nothing."),
+    as_json: bool = typer.Option(False, "--json", help="Print the final status as JSON on stdout (with --dry-run: "
+                                 "{config, cost_per_update})."),
     multi_host: bool = typer.Option(False, "--distributed", help="Join a multi-host run (jax.distributed): run the "
                                     "same command on every host, with --out on a shared filesystem. The coordinator "
                                     "is found on SLURM, Open MPI, Kubernetes and Cloud TPU; elsewhere set "
@@ -49,21 +69,28 @@ def train(
     from sfl_cli import distributed, runs
     from sfl_cli import train as training
 
-    if multi_host:
+    if step_budget is not None and not (step_budget >= 1 and float(step_budget).is_integer()):
+        raise SflError(f"--step-budget must be a positive whole number of env steps, got {step_budget:g}")
+    step_budget = None if step_budget is None else int(step_budget)
+    if multi_host and not dry_run:
         if out is None and resume is None:
             raise SflError("--distributed needs --out DIR (or --resume DIR) on a filesystem every host shares")
         distributed.initialize()
     if resume is not None:
-        config = runs.read_config(resume)
-        config.pop("versions", None)
-        if time_budget is not None:
-            config["run"]["time_budget"] = time_budget
+        given = {"--env": env, "--method": method, "--score": score, "--preset": preset, "--seeds": seeds,
+                 "--seed": seed, "--config": config_file, "--set": sets or None, "--out": out}
+        refused = [option for option, value in given.items() if value is not None]
+        if refused:
+            raise SflError(f"--resume continues {resume} as it was configured; {refused[0]} would change what the run "
+                           f"is (only --updates, --time-budget and --step-budget may change); start a new run instead")
+        config = training.resume_config(resume, updates, time_budget, step_budget)
         run_dir = resume
     else:
         if env is None:
             raise SflError("give --env (minigrid, jaxnav, jaxnav-multi or xland), or --resume RUN_DIR")
+        method = method or "sfl"
         overrides = parse_sets(sets)
-        overrides.update({"seeds": str(seeds), "seed": str(seed)})
+        overrides.update({"seeds": str(1 if seeds is None else seeds), "seed": str(seed or 0)})
         if updates is not None:
             overrides["ppo.updates"] = str(updates)
         if score is not None:
@@ -71,10 +98,23 @@ def train(
         if time_budget is not None:
             training.parse_duration(time_budget)
             overrides["run.time_budget"] = time_budget
-        config = configuration.resolve(env, method, preset, config_file, overrides)
+        if step_budget is not None:
+            overrides["run.step_budget"] = str(step_budget)
+        config = configuration.resolve(env, method, preset or "paper", config_file, overrides)
         run_dir = out or Path("runs") / f"{env}-{method}-{time.strftime('%Y%m%d-%H%M%S')}"
-        if distributed.is_writer():
-            runs.create(run_dir, config)
+    if dry_run:
+        cost = training.cost_per_update(config)
+        shown = {key: value for key, value in config.items() if key != "versions"}
+        if as_json:
+            print_json({"run": str(run_dir), "config": shown, "cost_per_update": cost})
+        else:
+            print_dry_run(str(run_dir), shown, cost)
+        return
+    if resume is not None and distributed.is_writer():
+        runs.write_json(run_dir / runs.CONFIG, config)
+    elif resume is None and distributed.is_writer():
+        runs.create(run_dir, config)
+    config.pop("versions", None)
     stderr.print(f"training {config['env']['name']} with {config['method']} ({config['preset']} preset, "
                  f"{config['seeds']} seed(s)) into {run_dir}; compiling ...", highlight=False)
     with progress_bar(TextColumn("update {task.completed}/{task.total}"), BarColumn(),
@@ -83,7 +123,7 @@ def train(
 
         def on_update(done, total, row):
             test = f" · test success {row['test_success']:.2f}" if "test_success" in row else ""
-            info = (f"{row['env_steps']:,} steps · {row['steps_per_second']:,.0f} steps/s · "
+            info = (f"{row['total_env_steps']:,} env steps · {row['steps_per_second']:,.0f} train steps/s · "
                     f"return {row['mean_return']:.2f} · success {row['success_rate']:.2f}{test}")
             progress.update(task, completed=done, info=info)
 
@@ -95,3 +135,22 @@ def train(
         print_json({"run": str(run_dir), **status})
     else:
         print_run(runs.summarize(run_dir))
+
+
+def print_dry_run(run_dir: str, config: dict, cost: dict) -> None:
+    import json
+
+    from rich.table import Table
+
+    from sfl_cli.cli.common import stdout
+
+    stdout.print(f"dry run: nothing written to {run_dir}, nothing compiled. Resolved config:", highlight=False)
+    stdout.print(json.dumps(config, indent=2), highlight=False, markup=False)
+    table = Table(title="env steps per update (the compute ledger; eval counts every episode at its step limit)",
+                  header_style="bold")
+    table.add_column("counter")
+    table.add_column("per update", justify="right")
+    table.add_column(f"over {config['ppo']['updates']:,} updates", justify="right")
+    for key, value in cost.items():
+        table.add_row(key, f"{value:,.0f}", f"{value * config['ppo']['updates']:,.0f}")
+    stdout.print(table)

@@ -13,6 +13,11 @@ state pytree; the trainer never looks inside it.
 - `diagnostics(state) -> dict` of scalars, after `observe`.
 - `buffer(state) -> (levels, columns) | None`: the levels to save, of ONE seed's state (host side,
   numpy), with per-level columns (e.g. score).
+- `probe_levels(state, key, count)`: `count` levels drawn as the next update would draw them (the probe,
+  one measurement for every curriculum); `buffer_sample(state, key, count) -> (levels, valid) | None`: a
+  uniform sample of the curriculum's buffer (the whole buffer when it holds at most `count`), `valid`
+  [count] marking the real levels.
+- `scoring_env_steps`: env steps each `refresh` rolls without training on them (the compute ledger).
 """
 
 from __future__ import annotations
@@ -50,6 +55,14 @@ class Curriculum:
         return {}
 
     def buffer(self, state):
+        return None
+
+    scoring_env_steps = 0
+
+    def probe_levels(self, state, key, count: int):
+        return self.levels_for_update(state, key, count)[0]
+
+    def buffer_sample(self, state, key, count: int):
         return None
 
     def sample_levels(self, key, count: int):

@@ -93,6 +93,27 @@ class PLR(Curriculum):
                 "buffer_success_mean": jnp.nanmean(success), "buffer_success_median": jnp.nanmedian(success),
                 "replay_fraction": (state.kind == REPLAY).astype(jnp.float32)}
 
+    def probe_levels(self, state, key, count):
+        """Each level from the replay distribution with probability replay_prob once the buffer is full enough
+        to replay, else fresh: the distribution of the next update's levels (ACCEL's edits aside)."""
+        key_choose, key_slots, key_fresh = jax.random.split(key, 3)
+        stored = state.buffer
+        ready = (stored.size > 0) & (stored.size / self.settings.capacity >= self.settings.minimum_fill_ratio)
+        replay = ready & (jax.random.uniform(key_choose, (count,)) < self.settings.replay_prob)
+        slots = jax.random.choice(key_slots, self.settings.capacity, (count,), p=level_buffer.replay_weights(
+            self.settings, stored))
+        fresh = self.sample_levels(key_fresh, count)
+        pick = lambda a, b: jnp.where(replay.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+        return jax.tree.map(lambda x, y: pick(x[slots], y), stored.levels, fresh)
+
+    def buffer_sample(self, state, key, count):
+        stored = state.buffer
+        mask = level_buffer.filled(stored)
+        count = min(count, self.settings.capacity)
+        slots = jax.random.choice(key, self.settings.capacity, (count,), replace=False,
+                                  p=mask / jnp.maximum(jnp.sum(mask), 1))
+        return jax.tree.map(lambda x: x[slots], stored.levels), mask[slots]
+
     def buffer(self, state):
         stored = state.buffer
         size = int(stored.size)

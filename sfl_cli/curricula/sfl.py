@@ -47,6 +47,7 @@ class SFL(Curriculum):
         self.settings = config["sfl"]
         self.refresh_every = self.settings["refresh_every"]
         self.score_fn = scores.get(self.settings["score"])
+        self.scoring_env_steps = self.settings["num_levels"] * self.settings["rollout_steps"]
 
     def init(self, key):
         size = self.settings["buffer_size"]
@@ -79,3 +80,7 @@ class SFL(Curriculum):
 
     def buffer(self, state):
         return state.levels, {"score": state.scores, "success_rate": state.success_rate}
+
+    def buffer_sample(self, state, key, count):
+        slots = jax.random.permutation(key, self.settings["buffer_size"])[:count]
+        return jax.tree.map(lambda x: x[slots], state.levels), jnp.ones(slots.shape[0], bool)

@@ -23,7 +23,7 @@ from sfl_cli.agents import policy as policies
 
 ACTORS_PER_CHUNK = 4096  # actors (episode copies × agents) stepped together in one compiled call
 EVALUATION_STREAM = 0x5E7  # evaluation keys never coincide with a training seed's stream
-PASSES = {"A": 1, "B": 2, "test": 3}
+PASSES = {"A": 1, "B": 2, "test": 3, "probe": 4}
 
 
 def pass_key(seed: int, pass_name: str) -> jax.Array:

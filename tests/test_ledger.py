@@ -1,0 +1,189 @@
+"""The compute ledger, the budgets, the probe, resume/extend and --dry-run (tiny configurations: the
+programs of tests/test_train.py, so most compile once)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from sfl_cli import curricula, runs, train
+from sfl_cli.agents import ppo
+from train_support import tiny, tiny_cli_sets
+
+TRAIN_STEPS = 4 * 8  # tiny: ppo.num_envs × ppo.num_steps
+SCORING_STEPS = 8 * 12  # tiny SFL: sfl.num_levels × sfl.rollout_steps, every 2 updates
+
+
+def test_ledger_arithmetic_by_method(tiny_minigrid_runs):
+    """SFL's scoring steps after its first refresh are num_levels × rollout_steps (refreshes at updates 0
+    and 2); DR's are 0; nothing is evaluated (eval.every = probe.every = 0); the counters are cumulative."""
+    for method, scoring in (("sfl", [1, 1, 2, 2]), ("dr", [0, 0, 0, 0])):
+        rows = runs.read_metrics(tiny_minigrid_runs[method])
+        for seed in {row["seed"] for row in rows}:
+            mine = [row for row in rows if row["seed"] == seed]
+            assert [row["train_env_steps"] for row in mine] == [TRAIN_STEPS * (u + 1) for u in range(4)]
+            assert [row["env_steps"] for row in mine] == [row["train_env_steps"] for row in mine]
+            assert [row["scoring_env_steps"] for row in mine] == [SCORING_STEPS * n for n in scoring]
+            assert [row["eval_env_steps"] for row in mine] == [0] * 4
+            assert all(row["total_env_steps"] == row["train_env_steps"] + row["scoring_env_steps"] for row in mine)
+            walls = [row["wall_seconds"] for row in mine]
+            assert walls == sorted(walls) and mine[-1]["compile_seconds"] > 0
+        status = runs.read_json(tiny_minigrid_runs[method] / runs.STATUS)
+        assert status["total_env_steps"] == rows[-1]["total_env_steps"]
+        assert status["wall_seconds"] == pytest.approx(rows[-1]["wall_seconds"], abs=1.0)
+
+
+def test_resumed_counters_continue_and_budgets_count_no_compilation(tmp_path):
+    config = tiny("minigrid", "dr", **{"ppo.epochs": 2})  # a program of its own: this run compiles it
+    # 1 ms of training wall time is far less than the compilation: the run still trains, then stops.
+    stopped = {**config, "run": {**config["run"], "time_budget": "0.001s"}}
+    runs.create(tmp_path / "parts", stopped)
+    status = train.run(stopped, tmp_path / "parts", log=lambda text: None)
+    assert status["state"] == "stopped" and status["updates_done"] == 1 and status["compile_seconds"] > 0.001
+    first_wall = status["wall_seconds"]
+    # The same budget on resume: the run has used it up, so it trains nothing more.
+    status = train.run(stopped, tmp_path / "parts", resume=True, log=lambda text: None)
+    assert status["updates_done"] == 1 and status["wall_seconds"] >= first_wall
+    status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
+    assert status["state"] == "finished" and status["wall_seconds"] >= first_wall
+    parts, whole = runs.read_metrics(tmp_path / "parts"), runs.read_metrics(train_tiny_once(tmp_path / "whole", config))
+    for key in ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps", "loss"):
+        assert [row[key] for row in parts] == [row[key] for row in whole], key
+    assert [row["wall_seconds"] for row in parts] == sorted(row["wall_seconds"] for row in parts)
+
+
+def train_tiny_once(run_dir, config):
+    runs.create(run_dir, config)
+    train.run(config, run_dir, log=lambda text: None)
+    return run_dir
+
+
+def test_step_budget_stops_at_the_first_update_that_reaches_it(tmp_path):
+    config = tiny("minigrid", "dr", **{"run.step_budget": 2 * TRAIN_STEPS + 1})
+    runs.create(tmp_path, config)
+    status = train.run(config, tmp_path, log=lambda text: None)
+    assert status["state"] == "stopped" and status["updates_done"] == 3 and status["total_env_steps"] == 3 * TRAIN_STEPS
+    assert json.loads((tmp_path / runs.CONFIG).read_text())["run"]["step_budget"] == 2 * TRAIN_STEPS + 1
+
+
+def test_the_probe_measures_every_curriculum_alike():
+    """A DR and an SFL trainer with the same parameters, probed on the same fixed levels with the same key,
+    give the same numbers; and those are the success and learnability of `rollout.level_outcomes`."""
+    probe = {"probe.levels": 6, "probe.episodes": 3}
+    dr, sfl = (train.trainer_for(tiny("minigrid", method, **probe)) for method in ("dr", "sfl"))
+    params = jax.tree.map(lambda x: x[0], dr.init(jax.random.PRNGKey(0)[None]).train_state.params)
+    levels = dr.curriculum.sample_levels(jax.random.PRNGKey(4), 6)
+    valid = jnp.array([True] * 5 + [False])
+    key = jax.random.PRNGKey(11)
+    measured = [jax.jit(trainer.probe_statistics)(params, key, levels, valid)
+                for trainer in (dr, sfl)]
+    assert jax.tree.map(float, measured[0]) == jax.tree.map(float, measured[1])
+    outcomes = rollout_outcomes(dr, params, key, levels, 3)
+    success = np.asarray(outcomes.arrived[:, :, 0].mean(axis=1))[:5]
+    metrics, steps = measured[0]
+    assert float(metrics["probe_success_mean"]) == pytest.approx(success.mean())
+    assert float(metrics["probe_learnability_median"]) == pytest.approx(np.median(success * (1 - success)))
+    assert int(steps) == int(outcomes.env_steps) and int(steps) % (6 * 3) == 0  # 18 episodes × the loop's steps
+    assert int(steps) <= 6 * 3 * dr.env_params.max_steps
+
+
+def rollout_outcomes(trainer, params, key, levels, episodes):
+    from sfl_cli import rollout
+
+    return rollout.level_outcomes(trainer.env, trainer.env_params, trainer.policy, params, key, levels,
+                                  jnp.arange(6), trainer.initial_hidden, 1, episodes)
+
+
+def test_probe_levels_are_drawn_as_each_curriculum_draws():
+    from sfl_cli.curricula import buffer as level_buffer
+
+    config = tiny("minigrid", "sfl", **{"sfl.buffer_fraction": 0.5})
+    sfl = train.trainer_for(config).curriculum
+    state = sfl.init(jax.random.PRNGKey(0))
+    levels = sfl.probe_levels(state, jax.random.PRNGKey(1), 8)
+    in_buffer = [any(np.array_equal(levels.wall_map[i], state.levels.wall_map[k]) for k in range(2)) for i in range(8)]
+    assert in_buffer[:4] == [True] * 4  # round(0.5 × 8) from the buffer, then fresh levels
+    sample, valid = sfl.buffer_sample(state, jax.random.PRNGKey(2), 8)
+    assert valid.shape == (2,) and bool(valid.all())  # the whole buffer (2 levels) when it holds fewer
+
+    plr_config = tiny("minigrid", "plr", **{"plr.capacity": 4, "plr.replay_prob": 1.0})
+    plr = curricula.make("plr", sfl.env, sfl.env_params, plr_config)
+    plr_state = plr.init(jax.random.PRNGKey(0))
+    stored = sfl.sample_levels(jax.random.PRNGKey(5), 3)
+    buffer = level_buffer.insert_batch(plr.settings, plr_state.buffer, stored, jnp.array([1.0, 2.0, 3.0]),
+                                       {"max_return": jnp.zeros((3, 1)), "success_rate": jnp.zeros((3, 1))})[0]
+    # 3 of 4 slots filled: below minimum_fill_ratio 1.0, so no replay: fresh levels only.
+    fresh = plr.probe_levels(plr_state.replace(buffer=buffer), jax.random.PRNGKey(6), 8)
+    stored_maps = np.asarray(stored.wall_map)
+    assert not any((np.asarray(fresh.wall_map)[i] == stored_maps).all(axis=(1, 2)).any() for i in range(8))
+    _, valid = plr.buffer_sample(plr_state.replace(buffer=buffer), jax.random.PRNGKey(7), 8)
+    assert valid.shape == (4,) and int(valid.sum()) == 3  # every filled slot, the empty one masked
+    full = level_buffer.insert_batch(plr.settings, buffer, jax.tree.map(lambda x: x[:1], stored), jnp.array([4.0]),
+                                     {"max_return": jnp.zeros((1, 1)), "success_rate": jnp.zeros((1, 1))})[0]
+    replayed = plr.probe_levels(plr_state.replace(buffer=full), jax.random.PRNGKey(6), 8)
+    assert all((np.asarray(replayed.wall_map)[i] == stored_maps).all(axis=(1, 2)).any() for i in range(8))
+
+
+def test_lr_schedule_extension_by_hand():
+    """Planned 4 updates (1 optimizer step each) from lr 1: 1, 0.75, 0.5 ... Extended at update 2 to 6
+    updates: from 0.5 at step 2 linearly to 0 at step 6, so 0.25 at step 4; the steps before are unchanged."""
+    schedule = ppo.lr_schedule(1.0, 1, [(0, 4), (2, 6)])
+    assert [float(schedule(step)) for step in (0, 1, 2, 4, 6, 7)] == pytest.approx([1, 0.75, 0.5, 0.25, 0, 0])
+    twice = ppo.lr_schedule(1.0, 1, [(0, 4), (2, 6), (4, 8)])
+    assert [float(twice(step)) for step in (3, 4, 6, 8)] == pytest.approx([0.375, 0.25, 0.125, 0])
+    plain = ppo.lr_schedule(1.0, 2, [(0, 4)])
+    assert float(plain(4)) == 0.5
+
+
+def test_anneal_on_gradient_steps_keeps_the_schedule_going():
+    tx = ppo.make_optimizer(1.0, 1e-5, 0.5, True, 4, 1, 1)
+    params = {"w": jnp.ones(2)}
+    state = tx.init(params)
+    _, stepped = tx.update({"w": jnp.ones(2)}, state, params)
+    kept = ppo.keep_schedule_count(state, stepped)
+    states = (optax.ScaleByAdamState, optax.ScaleByScheduleState)
+    counts = lambda s: [int(leaf.count) for leaf in jax.tree.leaves(s, is_leaf=lambda x: isinstance(x, states))
+                        if isinstance(leaf, states)]
+    assert counts(state) == [0, 0] and counts(stepped) == [1, 1] and counts(kept) == [0, 1]  # adam's, schedule's
+
+
+def test_resume_extends_and_refuses_what_would_change_the_run(run_cli, tmp_path):
+    run = tmp_path / "run"
+    sets = tiny_cli_sets("minigrid")
+    assert run_cli("train", "--env", "minigrid", "--method", "dr", "--preset", "cpu", *sets, "--updates", 2,
+                   "--out", run)[0] == 0
+    before = (run / runs.CONFIG).read_bytes()
+    for option in (["--set", "ppo.lr=1"], ["--seeds", 2], ["--method", "dr"], ["--preset", "cpu"], ["--score", "pvl"]):
+        code, out, err = run_cli("train", "--resume", run, *option)
+        assert code == 1 and out == "" and option[0] in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli("train", "--resume", run, "--updates", 2)
+    assert code == 1 and "--updates 2" in err and "2 updates" in err
+    assert (run / runs.CONFIG).read_bytes() == before
+    code, out, _ = run_cli("train", "--resume", run, "--updates", 3, "--json")
+    status = json.loads(out)
+    assert code == 0 and status["updates_done"] == 3 and status["state"] == "finished"
+    saved = json.loads((run / runs.CONFIG).read_text())
+    assert saved["ppo"]["updates"] == 3 and saved["history"][-1]["from_update"] == 2
+    assert saved["history"][-1]["updates_before"] == 2 and saved["history"][-1]["options"] == {"updates": 3}
+    rows = runs.read_metrics(run)
+    assert [row["update"] for row in rows] == [0, 1, 2] and rows[-1]["train_env_steps"] == 3 * TRAIN_STEPS
+
+
+def test_dry_run_writes_and_compiles_nothing(run_cli, tmp_path):
+    sets = tiny_cli_sets("minigrid", "sfl")
+    code, out, _ = run_cli("train", "--env", "minigrid", "--method", "sfl", "--preset", "cpu", *sets,
+                           "--set", "probe.every=4", "--set", "probe.levels=3", "--dry-run", "--json",
+                           "--out", tmp_path / "run")
+    assert code == 0 and not (tmp_path / "run").exists()
+    report = json.loads(out)
+    cost = report["cost_per_update"]
+    assert report["config"]["sfl"]["num_levels"] == 8
+    assert cost["train_env_steps"] == TRAIN_STEPS and cost["scoring_env_steps"] == SCORING_STEPS / 2
+    # the probe: 3 levels + the whole 2-level buffer, 10 episodes of at most 250 steps, every 4 updates
+    assert cost["eval_env_steps_at_most"] == (3 + 2) * 10 * 250 / 4
+    code, out, _ = run_cli("train", "--env", "minigrid", "--method", "sfl", "--preset", "cpu", *sets, "--dry-run",
+                           "--out", tmp_path / "run")
+    assert code == 0 and "scoring_env_steps" in out and not (tmp_path / "run").exists()
