@@ -122,3 +122,70 @@ def print_buffer_analysis(summary: dict) -> None:
         stdout.print(f"{row['run']}: " + ", ".join(f"{q} from {row['columns'][q]}" for q in QUANTITIES), highlight=False)
     if summary["files"]:
         stderr.print(f"wrote {', '.join(summary['files'])}", highlight=False)
+
+
+@app.command("curves")
+def training_curves(
+    run_dirs: List[Path] = typer.Argument(..., metavar="RUN...", help="Run directories written by `sfl train`, "
+                                          "of one env; each is one line (mean over its seeds)."),
+    metrics: List[str] = typer.Option([], "--metric", metavar="M", help="A metrics.parquet column to draw "
+                                      "(repeatable), e.g. test_success, mean_return, success_rate, "
+                                      "probe_success_mean. Default: test_success and mean_return."),
+    x: str = typer.Option("total_env_steps", "--x", metavar="COUNTER", help="The counter on x: updates (update + 1), "
+                          "train_env_steps (env steps PPO trained on), total_env_steps (training + scoring + "
+                          "evaluation rollouts) or wall_seconds (training time without compilation). Runs trained "
+                          "before the compute ledger have only updates."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE", help="Draw one panel per metric, one line "
+                                        "per run with a band of ± SE over seeds, into this image file."),
+    as_json: bool = typer.Option(False, "--json", help="Print {x, x_label, env, smooth, band, metrics, runs: [{run, "
+                                 "env, method, seeds, metrics: {M: {x, mean, se, per_seed: {seed: [...]}}}}]} "
+                                 "on stdout; se is null where fewer than two seeds have a value."),
+    smooth: int = typer.Option(1, "--smooth", metavar="W", help="Replace each seed's curve, before the mean over "
+                               "seeds, by its trailing moving average over W points: point i is the mean of points "
+                               "i-W+1..i (fewer at the start). 1: no smoothing."),
+    per_level: bool = typer.Option(False, "--per-level", help="Draw test_success per named test level (the "
+                                   "test_success/<name> columns), one panel each, in place of their mean."),
+):
+    """Training curves: each metric of each run against one counter of the compute ledger, mean ± SE over
+    seeds (SE = std(ddof=1)/sqrt(seeds)), at the updates where the metric was logged (test_success: every
+    eval.every updates). Reads metrics.parquet only; prints a table per run and metric, or --json."""
+    from sfl_cli import atomic
+    from sfl_cli.analysis import curves as analysis
+
+    if plot is not None:
+        atomic.check_writable(plot)
+    report = analysis.curves(run_dirs, metrics, x, smooth, per_level)
+    if plot is not None:
+        from sfl_cli.plotting.curves import curves_figure
+
+        curves_figure(report, plot)
+        stderr.print(f"wrote {plot}", highlight=False)
+    print_json(report) if as_json else print_curves(report)
+
+
+def _count(value) -> str:
+    """A counter in 4 significant digits with k, M or G (112,721,920 -> 112.7M); the JSON holds it exactly."""
+    if value is None:
+        return "—"
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(value) >= scale:
+            return f"{value / scale:.4g}{suffix}"
+    return f"{value:.4g}"
+
+
+def print_curves(report: dict) -> None:
+    """One table per run: each metric's points, the x reached, and its first and last mean ± SE."""
+    from rich import box
+
+    smoothing = f", trailing moving average over {report['smooth']} points" if report["smooth"] > 1 else ""
+    mean_se = lambda curve, at: f"{_number(curve['mean'][at])} ± {_number(curve['se'][at])}"
+    for run in report["runs"]:
+        table = Table(title=f"{Path(run['run']).name} ({run['method']} on {report['env']}, {len(run['seeds'])} "
+                            f"seed(s)) against {report['x_label']}: mean ± SE over seeds{smoothing}",
+                      header_style="bold", box=box.SIMPLE_HEAD, pad_edge=False)
+        table.add_column("metric", no_wrap=True)
+        for column in ("points", "x reached", "first", "last"):
+            table.add_column(column, justify="right", no_wrap=True)
+        for metric, curve in run["metrics"].items():
+            table.add_row(metric, str(len(curve["x"])), _count(curve["x"][-1]), mean_se(curve, 0), mean_se(curve, -1))
+        stdout.print(table)
