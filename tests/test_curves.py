@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -170,9 +171,9 @@ def test_cli_table_names_the_counter(dr_run, sfl_run, run_cli):
     assert code == 0, err
     assert "dr (dr on minigrid, 2 seed(s)) against total_env_steps" in out and "sfl (sfl on minigrid, 1 seed(s))" in out
     assert "moving average over 2 points" in out
-    rows = [line.split("│")[1:-1] for line in out.splitlines() if "mean_return" in line]
-    assert [[cell.strip() for cell in row] for row in rows] == [["mean_return", "4", "420", "2 ± 1", "5 ± 1.5"],
-                                                                ["mean_return", "4", "420", "0 ± —", "2.5 ± —"]]
+    rows = [re.split(r"\s{2,}", line.strip()) for line in out.splitlines() if "mean_return" in line]
+    assert rows == [["mean_return", "4", "420", "2.000 ± 1.000", "5.000 ± 1.500"],  # x reached, first, last (W = 2)
+                    ["mean_return", "4", "420", "0.000 ± —", "2.500 ± —"]]  # one seed: no SE
 
 
 @pytest.mark.parametrize("problem", ["old", "env", "x"])
@@ -191,3 +192,10 @@ def test_cli_plot_writes_a_png(dr_run, sfl_run, run_cli, tmp_path):
     assert code == 0, err
     assert f"wrote {figure}" in err
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_table_counters_are_compact():
+    from sfl_cli.cli.analysis import _count
+
+    assert [_count(value) for value in (112_721_920, 13_107_200, 2_500, 420, 6.0, None)] == [
+        "112.7M", "13.11M", "2.5k", "420", "6", "—"]
