@@ -199,3 +199,17 @@ def test_table_counters_are_compact():
 
     assert [_count(value) for value in (112_721_920, 13_107_200, 2_500, 420, 6.0, None)] == [
         "112.7M", "13.11M", "2.5k", "420", "6", "—"]
+
+
+def test_json_of_a_trained_run_equals_the_parquet_means(tiny_minigrid_runs, run_cli):
+    import pyarrow.parquet as pq
+
+    run = tiny_minigrid_runs["dr"]  # 2 seeds, 4 updates
+    code, out, err = run_cli("curves", run, "--metric", "mean_return", "--x", "updates", "--json")
+    assert code == 0, err
+    curve = json.loads(out)["runs"][0]["metrics"]["mean_return"]
+    frame = pq.read_table(run / runs.METRICS).to_pandas()
+    by_update = frame.groupby("update")["mean_return"]
+    assert curve["x"] == [update + 1 for update in by_update.mean().index]
+    assert curve["mean"] == close(by_update.mean().tolist())
+    assert curve["se"] == close((by_update.std(ddof=1) / np.sqrt(2)).tolist())
