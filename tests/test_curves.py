@@ -135,7 +135,7 @@ def test_per_level_replaces_test_success_by_its_levels(dr_run, sfl_run):
 
 
 def test_errors_name_what_is_missing(dr_run, old_run, tmp_path):
-    with pytest.raises(SflError, match=r"old predates the compute ledger .*no total_env_steps.*available --x: updates$"):
+    with pytest.raises(SflError, match=r"old predates the compute ledger .*no total_env_steps.*--x: updates$"):
         curves.curves([old_run], ["mean_return"])
     assert curves.curves([old_run], ["mean_return"], "updates")["runs"][0]["metrics"]["mean_return"]["x"] == [1, 2, 3]
     with pytest.raises(SflError, match=r"old has no metric test_success \(it logs: mean_return\)"):

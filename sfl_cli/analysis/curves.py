@@ -158,8 +158,9 @@ def run_curves(run_dir, config: dict, metrics, x: str, smooth: int = 1) -> dict:
         logged = np.isfinite(values)
         without = (logged & ~np.isfinite(at)).any(axis=0)
         if without.any():
+            first = int(updates[points][without][0])
             raise SflError(f"{run_dir} predates the compute ledger at {int(without.sum())} of its logged updates "
-                           f"(from update {int(updates[points][without][0])}, {x} is missing); draw it with --x updates")
+                           f"(from update {first}, {x} is missing); draw it with --x updates")
         x_values = np.where(logged, at, 0.0).sum(axis=0) / logged.sum(axis=0)
         smoothed = moving_average(values, smooth)
         band = band_over_seeds(smoothed)
@@ -180,7 +181,8 @@ def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 
     env = _check_one_env(run_dirs, configs)
     if per_level:
         metrics = _expand_per_level(metrics, schemas)
-    problems = [problem for run_dir, schema in zip(run_dirs, schemas) for problem in _missing(run_dir, schema, metrics, x)]
+    problems = [problem for run_dir, schema in zip(run_dirs, schemas)
+                for problem in _missing(run_dir, schema, metrics, x)]
     if problems:
         raise SflError("; ".join(problems))
     curves_of_runs = []

@@ -148,7 +148,7 @@ def training_curves(
 ):
     """Training curves: each metric of each run against one counter of the compute ledger, mean ± SE over
     seeds (SE = std(ddof=1)/sqrt(seeds)), at the updates where the metric was logged (test_success: every
-    eval.every updates). Reads metrics.parquet only; prints a table per run and metric, or --json."""
+    eval.every updates). Reads metrics.parquet only; prints a table per run, or --json."""
     from sfl_cli import atomic
     from sfl_cli.analysis import curves as analysis
 
