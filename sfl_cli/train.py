@@ -280,14 +280,15 @@ class Trainer:
     def _evaluate_test_set(self, state: SeedState, seed):
         """Success rate per test level: `eval.episodes` episodes each, run at once to completion, as the
         fraction of the level's active robots that arrived, keyed as `sfl eval` keys them (`test_set_key`),
-        so the same parameters give the same numbers there -> (success [levels], env steps)."""
+        so the same parameters give the same numbers there -> (success [levels], mean team return [levels],
+        env steps)."""
         test = self.test_set
         acting = policy.make_policy(test.env, self.module, test.num_agents)
         outcomes = rollout.level_outcomes(
             test.env, test.env_params, acting, state.train_state.params, test_set_key(seed), test.levels,
             jnp.arange(len(test.names)), lambda batch: self.initial_hidden(batch, test.num_agents), test.num_agents,
             self.config["eval"]["episodes"])
-        return outcomes.success(), outcomes.env_steps
+        return outcomes.success(), outcomes.returns.mean(axis=1), outcomes.env_steps
 
     def probe_statistics(self, params, key, levels, valid, prefix: str = "probe"):
         """Success and learnability (SPEC §1: summed over agents) of the policy `params` on `levels`, each
@@ -624,7 +625,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
         test = None
         if eval_every and trainer.test_set is not None and (update + 1) % eval_every == 0:
             tick = time.perf_counter()
-            test, test_steps = distributed.to_host(trainer.evaluate_test_set(states, seed_array))
+            test, test_return, test_steps = distributed.to_host(trainer.evaluate_test_set(states, seed_array))
             ledger["eval_env_steps"] = ledger["eval_env_steps"] + np.asarray(test_steps, np.int64)
             timings["time_eval"] = time.perf_counter() - tick
         if probe_every and (update + 1) % probe_every == 0:
@@ -640,6 +641,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                    "steps_per_second": steps * len(seeds) / (timings["time_update"] + timings["time_refresh"])}
             if test is not None:
                 row["test_success"] = float(test[index].mean())
+                row["test_return"] = float(test_return[index].mean())
                 row.update({f"test_success/{name}": float(v) for name, v in zip(trainer.test_set.names, test[index])})
             rows.append(row)
         update += 1

@@ -187,3 +187,20 @@ def test_dry_run_writes_and_compiles_nothing(run_cli, tmp_path):
     code, out, _ = run_cli("train", "--env", "minigrid", "--method", "sfl", "--preset", "cpu", *sets, "--dry-run",
                            "--out", tmp_path / "run")
     assert code == 0 and "scoring_env_steps" in out and not (tmp_path / "run").exists()
+
+
+def test_trainer_test_success_equals_sfl_eval(run_cli, tmp_path):
+    """The trainer's periodic test-set evaluation and `sfl eval` key their episodes alike
+    (`train.test_set_key`): the same parameters on the same test set give the same numbers (JaxNav's dense
+    rewards make the returns depend on every episode's key)."""
+    config = tiny("jaxnav", "sfl", **{"eval.every": 2})  # test_run_directory's program
+    train_tiny_once(tmp_path, config)
+    last = runs.read_metrics(tmp_path)[-1]
+    code, out, _ = run_cli("eval", tmp_path, "--episodes", 1, "--json")
+    report = json.loads(out)
+    levels = report["runs"][0]["levels"]
+    assert code == 0 and report["runs"][0]["mean_success"]["per_seed"] == [last["test_success"]]
+    assert [level["success"]["per_seed"][0] for level in levels] == [
+        last[f"test_success/{name}"] for name in report["levels"]]
+    returns = [level["mean_return"]["per_seed"][0] for level in levels]
+    assert np.mean(returns) == pytest.approx(last["test_return"], rel=1e-5) and len(set(returns)) > 1
