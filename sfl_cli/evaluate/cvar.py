@@ -9,7 +9,12 @@ no second pass: CVaR(100) is the mean pass-A success over all levels, which is a
 success. Pass B covers only the levels that the largest α < 100 needs; a smaller α uses a prefix of them.
 
 Over seeds: mean and standard error, SE = std(ddof=1) / sqrt(n); with one seed SE is undefined (NaN,
-`null` in JSON, "—" in tables).
+`null` in JSON, "—" in tables). With a `statistics.Bootstrap`, every statistic also gets a stratified
+bootstrap interval: on each resample the seeds and the levels are drawn with replacement and the whole
+two-pass statistic is recomputed (pass A ranks the resampled levels, pass B measures the same ones), so
+the interval covers both the seed and the level-sampling variance (levels only for a one-seed run). A
+resample may rank levels into its worst α% that the point estimate did not need: pass B is extended to
+them (and cached) first.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import math
 
 import numpy as np
 
+from sfl_cli import statistics
 from sfl_cli.errors import SflError
 from sfl_cli.evaluate.results import SeedResults, levels_digest
 
@@ -86,25 +92,87 @@ def over_seeds(values) -> dict:
     return {"mean": float(values.mean()), "se": se, "per_seed": values.tolist()}
 
 
-def evaluate(runs, level_set, alphas, episodes: int, track=None) -> tuple[dict, list]:
+def resampled_cvar(pass_a, pass_b, alphas, resampling: statistics.Stratified) -> tuple[np.ndarray, int]:
+    """One seed's CVaR at each α on each resample's levels -> ([B, len(alphas)], depth): the resampled
+    levels are ranked as the point estimate ranks them (by pass A, ties in level-set order) and measured
+    by pass B; NaN where pass B lacks a level a resample reached: measure `ranking(pass_a)[:depth]` and
+    ask again."""
+    pass_a = np.asarray(pass_a, float)
+    partial = [alpha for alpha in alphas if alpha < 100]
+    columns, depth = {}, 0
+    if partial:
+        ks = [worst_count(alpha, len(pass_a)) for alpha in partial]
+        means, depth = resampling.worst_means(ranking(pass_a), pass_b, ks)
+        columns.update(zip(partial, means.T))
+    if 100 in alphas:
+        columns[100] = resampling.level_means(pass_a)
+    return np.stack([columns[alpha] for alpha in alphas], axis=1), depth
+
+
+def _resampled_seed(results: SeedResults, alphas, resampling: statistics.Stratified, track=None) -> np.ndarray:
+    """`resampled_cvar` of a cached seed, pass B first extended to the levels the resamples reach."""
+    values, depth = resampled_cvar(results.success["A"], results.success["B"], alphas, resampling)
+    if np.isnan(values).any():
+        results.ensure("B", ranking(results.success["A"])[:depth], track)
+        values, _ = resampled_cvar(results.success["A"], results.success["B"], alphas, resampling)
+    return values
+
+
+def evaluate(runs, level_set, alphas, episodes: int, track=None, bootstrap: statistics.Bootstrap | None = None,
+             reference: int | None = None) -> tuple[dict, list]:
     """The two-pass protocol for every run and seed -> (the SPEC §9 `cvar` object, the per-level
-    result tables of every run seed). Results come from and go to each run's cache."""
+    result tables of every run seed). Results come from and go to each run's cache. With `bootstrap`,
+    every {mean, se, per_seed} gains its interval (`statistics.Bootstrap.fields`) and each run says what
+    its interval resamples (`ci_over`); with `reference` (an index into `runs`), `differences` holds every
+    other run's CVaR minus the reference's at each α (paired on the same resampled levels)."""
     alphas = validate_alphas(alphas)
     digest = levels_digest(level_set)
     report = {"levels": str(level_set.path), "num_levels": len(level_set), "episodes": episodes, "runs": []}
-    tables = []
+    resampling = statistics.Stratified(len(level_set), bootstrap) if bootstrap else None
+    with_mean = alphas if 100 in alphas else (*alphas, 100)  # α = 100 is the mean success
+    tables, distributions = [], []
     for run in runs:
-        per_seed_cvar, per_seed_mean = [], []
+        per_seed_cvar, per_seed_mean, per_seed_resampled = [], [], []
         for seed in run.seeds:
             results = SeedResults(run, seed, level_set, digest, episodes)
             results.ensure("A", np.arange(len(level_set)), track)
             results.ensure("B", pass_b_rows(results.success["A"], alphas), track)
+            if resampling is not None:
+                per_seed_resampled.append(_resampled_seed(results, with_mean, resampling, track))
             per_seed_cvar.append(cvar_at(results.success["A"], results.success["B"], alphas))
             per_seed_mean.append(float(results.success["A"].mean()))
             tables.append(results.table(run.label))
-        report["runs"].append({
-            "run": run.label, "env": run.env_name, "method": run.trained.method, "seeds": run.seeds,
-            "mean_success": over_seeds(per_seed_mean),
-            "cvar": {alpha_label(alpha): over_seeds([values[alpha] for values in per_seed_cvar]) for alpha in alphas},
-        })
+        row = {"run": run.label, "env": run.env_name, "method": run.trained.method, "seeds": run.seeds,
+               **run.status, "mean_success": over_seeds(per_seed_mean),
+               "cvar": {alpha_label(alpha): over_seeds([values[alpha] for values in per_seed_cvar]) for alpha in alphas}}
+        if resampling is not None:
+            distribution = statistics.over_seeds(np.array(per_seed_resampled), resampling.seed_weights(len(run.seeds)))
+            distributions.append(distribution)
+            low, high = statistics.percentile_interval(distribution, bootstrap.level)
+            for index, alpha in enumerate(alphas):
+                row["cvar"][alpha_label(alpha)].update(bootstrap.fields((low[index], high[index])))
+            row["mean_success"].update(bootstrap.fields((low[-1], high[-1])))  # the last column is α = 100
+            row["ci_over"] = "seeds and levels" if len(run.seeds) > 1 else "levels"
+        report["runs"].append(row)
+    if reference is not None:
+        report["reference"] = runs[reference].label
+        report["differences"] = [
+            differences(report["runs"][reference], report["runs"][index], alphas, bootstrap,
+                        distributions[index] - distributions[reference] if distributions else None)
+            for index in range(len(runs)) if index != reference]
     return report, tables
+
+
+def differences(reference: dict, row: dict, alphas, bootstrap=None, distribution=None) -> dict:
+    """`row`'s mean success and CVaR minus `reference`'s (report rows): {"run", "reference", "mean_success",
+    "cvar": {α: ...}}, each {"value"} plus its interval from `distribution` [B, α (then 100)], the
+    resampled differences."""
+    def entry(name, column):
+        value = {"value": row_value(row, name) - row_value(reference, name)}
+        if distribution is not None:
+            value.update(bootstrap.fields(statistics.percentile_interval(distribution[:, column], bootstrap.level)))
+        return value
+
+    row_value = lambda report_row, name: (report_row["mean_success"] if name is None else report_row["cvar"][name])["mean"]
+    return {"run": row["run"], "reference": reference["run"], "mean_success": entry(None, -1),
+            "cvar": {alpha_label(alpha): entry(alpha_label(alpha), index) for index, alpha in enumerate(alphas)}}

@@ -8,18 +8,21 @@ from pathlib import Path
 
 import numpy as np
 
-from sfl_cli import levelsets, train
+from sfl_cli import levelsets, runs as run_files, train
 from sfl_cli.errors import SflError
 
 SHIPPED_LEVELS = {"minigrid": "minigrid-10k.parquet", "jaxnav": "jaxnav-10k.parquet",
                   "jaxnav-multi": "jaxnav-multi-10k.parquet", "xland": "xland-10k.parquet"}
 SEED_SUFFIX = ":seed="
+STATUS_KEYS = ("updates_done", "updates_total", "state", "total_env_steps", "wall_seconds")
+STEPS_TOLERANCE = 0.10  # runs whose total_env_steps differ by more are not compute-matched
 
 
 @dataclasses.dataclass
 class EvalRun:
     label: str  # how tables, JSON and figures name the run
     trained: train.TrainedRun
+    status: dict = dataclasses.field(default_factory=dict)  # STATUS_KEYS, None where unknown
 
     @property
     def seeds(self) -> list[int]:
@@ -44,6 +47,15 @@ def parse_run(text: str) -> tuple[Path, list[int] | None]:
     return Path(path), sorted(set(chosen))
 
 
+def run_index(texts: list[str], text: str) -> int:
+    """Which of the RUN arguments `texts` names the same run and seeds as `text` (for --compare)."""
+    identity = lambda given: (lambda path, seeds: (path.resolve(), tuple(seeds or ())))(*parse_run(given))
+    for index, given in enumerate(texts):
+        if identity(given) == identity(text):
+            return index
+    raise SflError(f"--compare {text} is not one of the runs given; name it among the RUN arguments too")
+
+
 def load_runs(texts: list[str], warn=lambda text: None) -> list[EvalRun]:
     """The runs named on the command line, labelled by directory name (plus `:seed=…` when chosen). Two
     runs whose names clash are labelled by as much of their paths as tells them apart (with a warning);
@@ -65,7 +77,34 @@ def load_runs(texts: list[str], warn=lambda text: None) -> list[EvalRun]:
         depth += 1
     if depth > 1:
         warn(f"runs share a directory name; labelled by their paths: {', '.join(labels)}")
-    return [EvalRun(label=label, trained=run) for label, run in zip(labels, loaded)]
+    return [EvalRun(label=label, trained=run, status=run_status(run.path)) for label, run in zip(labels, loaded)]
+
+
+def run_status(run_dir) -> dict:
+    """What a run did, from RUN/status.json: updates_done, updates_total, state (finished, stopped,
+    running), total_env_steps, wall_seconds; None for what it does not record (runs written before the
+    compute ledger have no total_env_steps or wall_seconds)."""
+    path = Path(run_dir) / run_files.STATUS
+    status = run_files.read_json(path) if path.exists() else {}
+    return {key: status.get(key) for key in STATUS_KEYS}
+
+
+def status_warnings(runs: list[EvalRun]) -> list[str]:
+    """One line per run that is not finished, and one if the runs' total_env_steps differ by more than 10 %."""
+    lines = []
+    for run in runs:
+        status = run.status
+        if status["state"] is None:
+            lines.append(f"warning: {run.label} has no status.json; cannot tell whether it finished training")
+        elif status["state"] != "finished":
+            lines.append(f"warning: {run.label} is {status['state']} at {status['updates_done']} of "
+                         f"{status['updates_total']} updates: it is compared before the end of its training")
+    steps = {run.label: run.status["total_env_steps"] for run in runs if run.status["total_env_steps"] is not None}
+    if len(set(steps.values())) > 1 and max(steps.values()) > (1 + STEPS_TOLERANCE) * min(steps.values()):
+        listed = ", ".join(f"{label} {value:,}" for label, value in steps.items())
+        lines.append(f"warning: the runs' total_env_steps differ by more than {STEPS_TOLERANCE:.0%} ({listed}): "
+                     f"the comparison is not compute-matched")
+    return lines
 
 
 def common_env(runs: list[EvalRun]) -> str:
@@ -93,6 +132,9 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | 
     if len(level_set) == 0:
         raise SflError(f"{path} holds no levels")
     if count is not None:
+        if count > len(level_set):
+            warn(f"warning: --num-levels {count} is more than the {len(level_set)} levels of {path}; "
+                 f"evaluating all {len(level_set)}")
         level_set = level_set.head(count)
     ids = level_set.column("level_id")
     if len(np.unique(ids)) != len(ids):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sfl_cli import levelsets, train
+from sfl_cli import levelsets, statistics, train
 from sfl_cli.errors import SflError
 from sfl_cli.evaluate import episodes as episode_runner
 from sfl_cli.evaluate.cvar import over_seeds
@@ -48,10 +48,12 @@ def load(env_name: str, name: str | None) -> tuple[str, train.TestSet]:
                                     num_agents=episode_runner.num_agents_of(level_set.params), levels=level_set.levels)
 
 
-def evaluate(runs, test_set_name: str, test_set: train.TestSet, episodes: int, track=None) -> dict:
-    """-> {"test_set", "episodes", "levels": names, "runs": [{"run", "env", "method", "seeds",
+def evaluate(runs, test_set_name: str, test_set: train.TestSet, episodes: int, track=None,
+             bootstrap: statistics.Bootstrap | None = None) -> dict:
+    """-> {"test_set", "episodes", "levels": names, "runs": [{"run", "env", "method", "seeds", status...,
     "mean_success", "levels": [{"name", "success", "mean_return"}]}]} (each statistic {"mean", "se",
-    "per_seed"} over seeds)."""
+    "per_seed"} over seeds). With `bootstrap`, each statistic gains its bootstrap interval over seeds
+    (the hand-designed levels are a fixed set, not a sample: they are not resampled; NaN for one seed)."""
     count = len(test_set.names)
     ids = np.arange(count)
     report = {"test_set": test_set_name, "episodes": episodes, "levels": list(test_set.names), "runs": []}
@@ -65,10 +67,18 @@ def evaluate(runs, test_set_name: str, test_set: train.TestSet, episodes: int, t
             success.append(seed_success)
             returns.append(seed_returns)
         success, returns = np.array(success), np.array(returns)
-        report["runs"].append({
-            "run": run.label, "env": run.env_name, "method": run.trained.method, "seeds": run.seeds,
-            "mean_success": over_seeds(success.mean(axis=1)),
-            "levels": [{"name": name, "success": over_seeds(success[:, i]), "mean_return": over_seeds(returns[:, i])}
-                       for i, name in enumerate(test_set.names)],
-        })
+        row = {"run": run.label, "env": run.env_name, "method": run.trained.method, "seeds": run.seeds, **run.status,
+               "mean_success": over_seeds(success.mean(axis=1)),
+               "levels": [{"name": name, "success": over_seeds(success[:, i]), "mean_return": over_seeds(returns[:, i])}
+                          for i, name in enumerate(test_set.names)]}
+        if bootstrap is not None:
+            interval = lambda values: statistics.mean_interval(values, bootstrap.level, bootstrap.samples,
+                                                               bootstrap.seed, bootstrap.method)
+            row["mean_success"].update(bootstrap.fields(interval(success.mean(axis=1))))
+            for statistic, values in (("success", success), ("mean_return", returns)):
+                low, high = interval(values)
+                for index, level in enumerate(row["levels"]):
+                    level[statistic].update(bootstrap.fields((low[index], high[index])))
+            row["ci_over"] = "seeds"
+        report["runs"].append(row)
     return report
