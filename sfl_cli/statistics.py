@@ -106,33 +106,37 @@ class Stratified:
     """`samples` stratified resamples of `num_levels` levels: the levels' multiplicities (drawn first,
     shared by every run) and, on demand, each run's seed weights (drawn next, in the order asked)."""
 
-    def __init__(self, num_levels: int, bootstrap: Bootstrap):
+    def __init__(self, num_levels: int, bootstrap: Bootstrap, level_counts=None):
+        """`level_counts` [B, N]: given multiplicities instead of drawn ones (all ones: the point estimate)."""
         self.bootstrap, self.num_levels = bootstrap, num_levels
         self.rng = np.random.default_rng(bootstrap.seed)
-        draws = self.rng.integers(0, num_levels, (bootstrap.samples, num_levels))
-        rows = self.chunk_rows()
-        self.level_counts = np.concatenate([
-            np.rint(_weights(draws[start:start + rows], num_levels) * num_levels).astype(np.int32)
-            for start in range(0, bootstrap.samples, rows)])  # [B, N]
+        if level_counts is None:
+            draws = self.rng.integers(0, num_levels, (bootstrap.samples, num_levels))
+            rows = self.chunk_rows()
+            level_counts = np.concatenate([
+                np.rint(_weights(draws[start:start + rows], num_levels) * num_levels).astype(np.int32)
+                for start in range(0, bootstrap.samples, rows)])
+        self.level_counts = np.asarray(level_counts, np.int32)  # [B, N]
+        self.samples = len(self.level_counts)
 
     def chunk_rows(self) -> int:
         return max(1, CHUNK_ELEMENTS // self.num_levels)
 
     def chunks(self):
         rows = self.chunk_rows()
-        for start in range(0, self.bootstrap.samples, rows):
+        for start in range(0, self.samples, rows):
             yield self.level_counts[start:start + rows]
 
     def seed_weights(self, num_seeds: int) -> np.ndarray:
         """[B, seeds]: the fraction of each of a run's seeds in each resample (a new, independent draw)."""
-        return _weights(self.rng.integers(0, num_seeds, (self.bootstrap.samples, num_seeds)), num_seeds)
+        return _weights(self.rng.integers(0, num_seeds, (self.samples, num_seeds)), num_seeds)
 
     def level_means(self, values) -> np.ndarray:
         """values [N, ...] per level -> [B, ...]: their mean over each resample's levels."""
         values = np.asarray(values, float)
         flat = values.reshape(self.num_levels, -1)
         means = np.concatenate([counts @ flat for counts in self.chunks()]) / self.num_levels
-        return means.reshape((self.bootstrap.samples, *values.shape[1:]))
+        return means.reshape((self.samples, *values.shape[1:]))
 
     def worst_means(self, order, measured, worst_counts) -> tuple[np.ndarray, int]:
         """The mean of `measured` over the worst k levels of every resample, for each k of `worst_counts`:
