@@ -149,7 +149,8 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
     assert report["num_levels"] == 16
     alphas = ["0.01", "0.1", "1", "2", "5", "10", "20", "50", "100"]  # Minigrid's default list
     for row, seeds in zip(report["runs"], ([0, 1], [0])):
-        assert set(row) == {"run", "env", "method", "seeds", "mean_success", "cvar"} and row["seeds"] == seeds
+        assert set(row) == {"run", "env", "method", "seeds", "mean_success", "cvar", *inputs.STATUS_KEYS}
+        assert row["seeds"] == seeds and row["state"] == "finished" and row["updates_done"] == row["updates_total"] == 4
         assert list(row["cvar"]) == alphas and row["env"] == "minigrid"
         for stats in [row["mean_success"], *row["cvar"].values()]:
             assert set(stats) == {"mean", "se", "per_seed"} and len(stats["per_seed"]) == len(seeds)
@@ -218,6 +219,14 @@ def test_bad_input(run_cli, tiny_minigrid_runs, level_file, tmp_path):
         (["cvar", f"{dr}:seed=x", "--levels", level_file], "cannot read the seeds"),
         (["cvar", dr, "--levels", level_file, "--plot", tmp_path / "no" / "x.png"], "does not exist"),
         (["dominate", dr, "--levels", level_file], "at least one other run"),
+        (["cvar", dr, "--levels", level_file, "--ci", 0], "--ci 0 is outside (0, 100)"),
+        (["cvar", dr, "--levels", level_file, "--ci", 100], "--ci 100 is outside (0, 100)"),
+        (["dominate", dr, dr, "--levels", level_file, "--ci", 120], "--ci 120 is outside (0, 100)"),
+        (["eval", dr, "--ci", 120], "--ci 120 is outside (0, 100)"),
+        (["cvar", dr, "--levels", level_file, "--bootstrap-samples", 0], "--bootstrap-samples must be a positive"),
+        (["cvar", dr, "--levels", level_file, "--ci", 95, "--ci-method", "bca"], "use --ci-method percentile"),
+        (["eval", dr, "--ci", 95, "--ci-method", "basic"], "not one of: percentile, bca"),
+        (["cvar", dr, "--levels", level_file, "--compare", tmp_path / "bare"], "is not one of the runs given"),
         (["eval", dr, "--test-set", "single"], "unknown test set 'single'"),
     ]
     for args, message in cases:
@@ -235,3 +244,106 @@ def test_clashing_run_names_are_told_apart(tiny_minigrid_runs, tmp_path):
     warnings = []
     runs = inputs.load_runs([str(tmp_path / "a" / "run"), str(tmp_path / "b" / "run")], warnings.append)
     assert [run.label for run in runs] == ["a/run", "b/run"] and "share a directory name" in warnings[0]
+
+
+def _copies(tiny_minigrid_runs, tmp_path, names=("dr", "sfl")):
+    """Copies of the tiny runs (their caches stay untouched by what these tests add to pass B)."""
+    for name in names:
+        shutil.copytree(tiny_minigrid_runs[name], tmp_path / name)
+    return [tmp_path / name for name in names]
+
+
+def test_bootstrap_intervals_end_to_end(run_cli, tiny_minigrid_runs, level_file, tmp_path):
+    dr, sfl = _copies(tiny_minigrid_runs, tmp_path)
+    args = ("cvar", dr, sfl, "--levels", level_file, "--alpha", 25, "--alpha", 100, "--ci", 90,
+            "--bootstrap-samples", 300, "--compare", dr)
+    code, out, err = run_cli(*args, "--json", "--plot", tmp_path / "cvar.png", "--out", tmp_path / "deep" / "er" / "out")
+    assert code == 0, err
+    report = json.loads(out)
+    for row, over in zip(report["runs"], ("seeds and levels", "levels")):
+        assert row["ci_over"] == over
+        for stats in [row["mean_success"], *row["cvar"].values()]:
+            assert stats["ci_level"] == 90 and stats["bootstrap_samples"] == 300
+            assert stats["ci"][0] <= stats["mean"] <= stats["ci"][1]
+    assert report["reference"] == "dr" and [d["run"] for d in report["differences"]] == ["sfl"]
+    difference = report["differences"][0]
+    for alpha in ("25", "100"):
+        expected = report["runs"][1]["cvar"][alpha]["mean"] - report["runs"][0]["cvar"][alpha]["mean"]
+        assert difference["cvar"][alpha]["value"] == pytest.approx(expected)
+        assert difference["cvar"][alpha]["ci"][0] <= difference["cvar"][alpha]["ci"][1]
+    assert difference["mean_success"]["value"] == pytest.approx(difference["cvar"]["100"]["value"])
+    per_level = pq.read_table(tmp_path / "deep" / "er" / "out" / "per_level.parquet").to_pandas()
+    pass_b = per_level[per_level["pass"] == "B"].groupby(["run", "seed"]).size()
+    assert (pass_b > 4).all()  # the resamples reached beyond the worst ceil(25% · 16) = 4: pass B was extended
+    assert (tmp_path / "cvar.png").stat().st_size > 0
+    code, again, _ = run_cli(*args, "--json")
+    assert code == 0 and json.loads(again) == report  # same --bootstrap-seed, same numbers
+    code, other, _ = run_cli(*args, "--json", "--bootstrap-seed", 1)
+    assert json.loads(other)["runs"][0]["cvar"]["25"]["mean"] == report["runs"][0]["cvar"]["25"]["mean"]
+    code, out, _ = run_cli(*args)
+    assert code == 0 and "90 % bootstrap CI" in out and "sfl − dr" in out
+    assert "one seed: the interval of sfl is over levels only" in out
+    mean = report["runs"][0]["mean_success"]
+    assert f"{mean['mean']:.3f} [{mean['ci'][0]:.3f}, {mean['ci'][1]:.3f}]" in out
+
+    code, out, err = run_cli("dominate", sfl, dr, "--levels", level_file, "--ci", 90, "--bootstrap-samples", 300,
+                             "--json", "--plot", tmp_path / "heat.png")
+    assert code == 0, err
+    improvement = json.loads(out)["comparisons"][0]["probability_of_improvement"]
+    success = {(run, seed): group.sort_values("level_id")["success"].to_numpy()
+               for (run, seed), group in per_level[per_level["pass"] == "A"].groupby(["run", "seed"])}
+    pairs = [np.where(success["sfl", 0] == success["dr", seed], 0.5, success["sfl", 0] > success["dr", seed])
+             for seed in (0, 1)]
+    assert improvement["value"] == pytest.approx(np.mean(pairs))  # by hand: levels × (sfl seed, dr seed) pairs
+    assert 0 <= improvement["ci"][0] <= improvement["ci"][1] <= 1 and improvement["ci_level"] == 90
+    code, out, _ = run_cli("dominate", sfl, dr, "--levels", level_file)
+    assert code == 0 and f"{improvement['value']:.3f}" in out and "P(sfl > run)" in out
+
+    for method in ("percentile", "bca"):
+        code, out, err = run_cli("eval", dr, sfl, "--ci", 90, "--bootstrap-samples", 200, "--ci-method", method, "--json",
+                                 "--plot", tmp_path / "test.png")
+        assert code == 0, err
+        test = json.loads(out)
+        two, one = test["runs"]
+        for stats in [two["mean_success"], *(level["success"] for level in two["levels"])]:
+            assert stats["ci"][0] <= stats["mean"] <= stats["ci"][1] and stats["bootstrap_samples"] == 200
+        assert one["mean_success"]["ci"] == [None, None] and one["ci_over"] == "seeds"  # one seed: none over seeds
+
+
+def _write_status(run_dir, **status):
+    (run_dir / "status.json").write_text(json.dumps(status))
+
+
+def test_evaluations_report_what_each_run_did(run_cli, tiny_minigrid_runs, level_file, tmp_path):
+    stopped, finished = _copies(tiny_minigrid_runs, tmp_path, ("dr", "sfl"))
+    ledger = {"train_env_steps": 900, "scoring_env_steps": 80, "eval_env_steps": 20, "compile_seconds": 3.0}
+    _write_status(stopped, updates_done=31, updates_total=200, state="stopped", **ledger, total_env_steps=1000,
+                  wall_seconds=12.5)
+    _write_status(finished, updates_done=200, updates_total=200, state="finished", **ledger, total_env_steps=1200,
+                  wall_seconds=30.0)
+    code, out, err = run_cli("cvar", stopped, finished, "--levels", level_file, "--num-levels", 100, "--alpha", 100,
+                             "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["num_levels"] == 16 and "--num-levels 100 is more than the 16 levels" in err
+    assert [{key: row[key] for key in inputs.STATUS_KEYS} for row in report["runs"]] == [
+        {"updates_done": 31, "updates_total": 200, "state": "stopped", "total_env_steps": 1000, "wall_seconds": 12.5},
+        {"updates_done": 200, "updates_total": 200, "state": "finished", "total_env_steps": 1200, "wall_seconds": 30.0}]
+    warnings = [line for line in err.splitlines() if line.startswith("warning")]
+    assert len(warnings) == 3, err
+    assert "dr is stopped at 31 of 200 updates" in warnings[0] and "differ by more than 10%" in warnings[1]
+    assert "more than the 16 levels" in warnings[2]
+    code, out, _ = run_cli("cvar", stopped, finished, "--levels", level_file, "--alpha", 100)
+    assert code == 0 and "31 / 200" in out and "stopped" in out and "1,200" in out
+
+    _write_status(stopped, updates_done=4, updates_total=4, state="finished", total_env_steps=1100, wall_seconds=1.0)
+    _write_status(finished, updates_done=4, updates_total=4, state="finished")  # written before the compute ledger
+    code, out, err = run_cli("dominate", stopped, finished, "--levels", level_file, "--json")
+    assert code == 0 and "warning" not in err, err  # one run's steps are unknown: nothing to compare
+    rows = json.loads(out)["runs"]
+    assert rows[1]["total_env_steps"] is None and rows[1]["wall_seconds"] is None and rows[0]["total_env_steps"] == 1100
+    code, out, err = run_cli("eval", stopped, finished)
+    assert code == 0 and "warning" not in err and "4 / 4" in out and "—" in out
+    (finished / "status.json").unlink()
+    code, out, err = run_cli("eval", finished, "--json")
+    assert code == 0 and "has no status.json" in err and json.loads(out)["runs"][0]["state"] is None
