@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 from minigrid_support import FORWARD, pad13
 
-from sfl_cli import envs, levelsets, rollout, train
+from sfl_cli import envs, levelsets, rollout, runs, train
 from sfl_cli.envs.minigrid import level_from_text
 from sfl_cli.errors import SflError
 from sfl_cli.evaluate import cvar, dominate, episodes, inputs, results
@@ -347,3 +347,51 @@ def test_evaluations_report_what_each_run_did(run_cli, tiny_minigrid_runs, level
     (finished / "status.json").unlink()
     code, out, err = run_cli("eval", finished, "--json")
     assert code == 0 and "has no status.json" in err and json.loads(out)["runs"][0]["state"] is None
+
+
+def _untrained_run(run_dir, config, **status):
+    """A run directory holding an untrained policy (random parameters; nothing is trained or compiled)."""
+    runs.create(run_dir, config)
+    trainer = train.trainer_for(config)
+    shapes = jax.eval_shape(trainer._init_one, jax.random.PRNGKey(0)).train_state.params
+    for seed in range(config["seed"], config["seed"] + config["seeds"]):
+        key = jax.random.PRNGKey(seed)
+        leaves, tree = jax.tree.flatten(shapes)
+        runs.save_params(run_dir, seed, jax.tree.unflatten(tree, [
+            0.1 * jax.random.normal(jax.random.fold_in(key, index), leaf.shape, leaf.dtype)
+            for index, leaf in enumerate(leaves)]))
+    _write_status(run_dir, **status)
+    return run_dir
+
+
+def test_multi_robot_evaluation_end_to_end(run_cli, tmp_path):
+    """jaxnav-multi, two hand-made 2-robot levels (of 4 slots) whose outcome any policy gets at step 1: on
+    level 0 robot 0 starts on its goal (it arrives) and robot 1 overlaps the left wall (it collides), so
+    success = 1/2 of the active robots; on level 1 both start on their goals: success 1."""
+    from jaxnav_support import open_map
+    from sfl_cli.envs import jaxnav
+    from sfl_cli.envs.jaxnav.level import stack_levels
+    from train_support import tiny
+
+    params = envs.make("jaxnav-multi").default_params
+    level = lambda starts, goals: jaxnav.make_level(open_map(params.height), np.array(starts)[:, :2],
+                                                    np.array(starts)[:, 2], goals, params)
+    half = level([(5.5, 5.5, 0.0), (1.1, 8.5, 0.0)], [(5.5, 5.5), (8.5, 2.5)])
+    both = level([(5.5, 5.5, 0.0), (8.5, 2.5, 1.0)], [(5.5, 5.5), (8.5, 2.5)])
+    path = levelsets.write(tmp_path / "two.parquet", "jaxnav-multi", stack_levels([half, both]), params=params)
+    config = tiny("jaxnav-multi", "dr", seeds=2)
+    done = {"updates_done": 4, "updates_total": 4, "state": "finished", "total_env_steps": 100, "wall_seconds": 1.0}
+    a, b = _untrained_run(tmp_path / "a", config, **done), _untrained_run(tmp_path / "b", config, **done)
+
+    code, out, err = run_cli("cvar", a, b, "--levels", path, "--alpha", 50, "--alpha", 100, "--episodes", 3, "--json",
+                             "--ci", 95, "--bootstrap-samples", 100)
+    assert code == 0, err
+    for row in json.loads(out)["runs"]:
+        assert row["env"] == "jaxnav-multi" and row["cvar"]["50"]["per_seed"] == [0.5, 0.5]
+        assert row["cvar"]["100"]["per_seed"] == [0.75, 0.75] and row["cvar"]["100"]["ci"] == [0.5, 1.0]
+    code, out, err = run_cli("dominate", a, b, "--levels", path, "--episodes", 3, "--json")
+    comparison = json.loads(out)["comparisons"][0]
+    assert code == 0 and comparison["equal"] == 1 and comparison["probability_of_improvement"]["value"] == 0.5, err
+    code, out, err = run_cli("eval", a, "--test-set", path, "--episodes", 3, "--json")
+    assert code == 0, err
+    assert [level["success"]["per_seed"] for level in json.loads(out)["runs"][0]["levels"]] == [[0.5, 0.5], [1.0, 1.0]]
