@@ -281,7 +281,7 @@ def test_bootstrap_intervals_end_to_end(run_cli, tiny_minigrid_runs, level_file,
     code, other, _ = run_cli(*args, "--json", "--bootstrap-seed", 1)
     assert json.loads(other)["runs"][0]["cvar"]["25"]["mean"] == report["runs"][0]["cvar"]["25"]["mean"]
     code, out, _ = run_cli(*args)
-    assert code == 0 and "90 % bootstrap CI" in out and "sfl − dr" in out
+    assert code == 0 and "[low, high]: 90 % bootstrap CI, 300 resamples of seeds and levels" in out and "sfl − dr" in out
     assert "one seed: the interval of sfl is over levels only" in out
     mean = report["runs"][0]["mean_success"]
     assert f"{mean['mean']:.3f} [{mean['ci'][0]:.3f}, {mean['ci'][1]:.3f}]" in out

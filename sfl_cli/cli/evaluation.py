@@ -262,11 +262,12 @@ def _print_ci_notes(report_runs: list) -> None:
     stats = report_runs[0]["mean_success"]
     over = report_runs[0].get("ci_over")
     stdout.print(f"[low, high]: {stats['ci_level']:g} % bootstrap CI, {stats['bootstrap_samples']} resamples"
-                 + (f" of {over}" if over else ""), highlight=False)
+                 + (f" of {over}" if over else ""), highlight=False, markup=False)
     if one_seed and over != "seeds":
         stdout.print(f"one seed: the interval of {', '.join(one_seed)} is over levels only", highlight=False)
     elif one_seed:
-        stdout.print(f"[—]: one seed gives no interval over seeds ({', '.join(one_seed)})", highlight=False)
+        stdout.print(f"[—]: one seed gives no interval over seeds ({', '.join(one_seed)})", highlight=False,
+                     markup=False)
 
 
 @app.command()
@@ -327,7 +328,7 @@ def dominate(
     stdout.print(table)
     if bootstrap:
         stdout.print(f"[low, high]: {bootstrap.level:g} % bootstrap CI of P, {bootstrap.samples} resamples of seeds "
-                     f"and levels (levels only for a one-seed run)", highlight=False)
+                     f"and levels (levels only for a one-seed run)", highlight=False, markup=False)
 
 
 def _draw_evaluation(figure: str, report: dict, plot: Optional[Path]) -> None:
