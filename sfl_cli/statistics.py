@@ -71,11 +71,16 @@ def percentile_interval(distribution, level: float, axis: int = 0) -> tuple[np.n
     return low, high
 
 
-def _weights(draws: np.ndarray, count: int) -> np.ndarray:
-    """[B, count]: the fraction of each observation among each row of `draws` (indices in [0, count))."""
+def _counts(draws: np.ndarray, count: int) -> np.ndarray:
+    """[B, count]: how often each observation is drawn in each row of `draws` (indices in [0, count))."""
     rows = draws.shape[0]
     flat = (draws + (np.arange(rows) * count)[:, None]).ravel()
-    return np.bincount(flat, minlength=rows * count).reshape(rows, count) / draws.shape[1]
+    return np.bincount(flat, minlength=rows * count).reshape(rows, count)
+
+
+def _weights(draws: np.ndarray, count: int) -> np.ndarray:
+    """[B, count]: the fraction of each observation among each row of `draws`."""
+    return _counts(draws, count) / draws.shape[1]
 
 
 def mean_interval(values, level: float, samples: int, seed: int, method: str = "percentile"):
@@ -113,9 +118,8 @@ class Stratified:
         if level_counts is None:
             draws = self.rng.integers(0, num_levels, (bootstrap.samples, num_levels))
             rows = self.chunk_rows()
-            level_counts = np.concatenate([
-                np.rint(_weights(draws[start:start + rows], num_levels) * num_levels).astype(np.int32)
-                for start in range(0, bootstrap.samples, rows)])
+            level_counts = np.concatenate([_counts(draws[start:start + rows], num_levels).astype(np.int32)
+                                           for start in range(0, bootstrap.samples, rows)])
         self.level_counts = np.asarray(level_counts, np.int32)  # [B, N]
         self.samples = len(self.level_counts)
 

@@ -167,12 +167,13 @@ def differences(reference: dict, row: dict, alphas, bootstrap=None, distribution
     """`row`'s mean success and CVaR minus `reference`'s (report rows): {"run", "reference", "mean_success",
     "cvar": {α: ...}}, each {"value"} plus its interval from `distribution` [B, α (then 100)], the
     resampled differences."""
-    def entry(name, column):
-        value = {"value": row_value(row, name) - row_value(reference, name)}
+    def entry(pick, column):
+        value = {"value": pick(row)["mean"] - pick(reference)["mean"]}
         if distribution is not None:
             value.update(bootstrap.fields(statistics.percentile_interval(distribution[:, column], bootstrap.level)))
         return value
 
-    row_value = lambda report_row, name: (report_row["mean_success"] if name is None else report_row["cvar"][name])["mean"]
-    return {"run": row["run"], "reference": reference["run"], "mean_success": entry(None, -1),
-            "cvar": {alpha_label(alpha): entry(alpha_label(alpha), index) for index, alpha in enumerate(alphas)}}
+    return {"run": row["run"], "reference": reference["run"],
+            "mean_success": entry(lambda report_row: report_row["mean_success"], -1),
+            "cvar": {alpha_label(alpha): entry(lambda report_row, label=alpha_label(alpha): report_row["cvar"][label],
+                                               index) for index, alpha in enumerate(alphas)}}
