@@ -1,8 +1,8 @@
 """Build every level set shipped in levelsets/ (run from the repository root):
 
-    python scripts/build_levelsets.py [--shared ../shared] [--out levelsets]
+    python scripts/build_levelsets.py [--sources levelsets/sources] [--out levelsets]
 
-Hand-designed sets, from shared/levels/:
+Hand-designed sets, from the sources in levelsets/sources/ (see its README.md):
 - minigrid_holdout.parquet: the eight named mazes of minigrid_holdout.txt (column `name`);
 - jaxnav_test_maps.parquet: every case of jaxnav_test_maps.json, with columns `name` and `collections`
   (list<string>; `single` and `multi` are the paper's test sets). Maps of several sizes with 1 to 10
@@ -49,12 +49,12 @@ def build_jaxnav_test_maps(source: Path, output: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--shared", type=Path, default=Path("../shared"))
+    parser.add_argument("--sources", type=Path, default=Path("levelsets/sources"))
     parser.add_argument("--out", type=Path, default=Path("levelsets"))
     args = parser.parse_args()
     args.out.mkdir(exist_ok=True)
-    build_minigrid_holdout(args.shared / "levels" / "minigrid_holdout.txt", args.out / "minigrid_holdout.parquet")
-    build_jaxnav_test_maps(args.shared / "levels" / "jaxnav_test_maps.json", args.out / "jaxnav_test_maps.parquet")
+    build_minigrid_holdout(args.sources / "minigrid_holdout.txt", args.out / "minigrid_holdout.parquet")
+    build_jaxnav_test_maps(args.sources / "jaxnav_test_maps.json", args.out / "jaxnav_test_maps.parquet")
     for name, env_name in EVAL_SETS.items():
         generate.write_level_set(args.out / name, env_name, EVAL_N, EVAL_SEED, solvable_only=True, force=True)
     generate.write_level_set(args.out / XLAND_SET, "xland", EVAL_N, EVAL_SEED, force=True)

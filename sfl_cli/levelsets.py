@@ -4,12 +4,17 @@ Columns: the env's level columns, `level_id`, `solvable`, the env's metrics, and
 (e.g. `name`). The schema metadata key `sfl` holds JSON with the format version, the env name and
 params, the generator settings and seed, and the sfl version. Files open as they are in pandas,
 polars and DuckDB. Writes are atomic and stream in row groups.
+
+The level sets shipped with sfl have one copy, the repository's top-level `levelsets/`: a checkout
+(editable install, or `python -m` from the tree) reads it there, and a wheel carries it as the package
+data `sfl_cli/shipped/` (pyproject.toml maps that package to `levelsets/`). `shipped_path` finds either.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.resources
 import json
 from pathlib import Path
 from typing import Any, Iterable
@@ -25,6 +30,15 @@ from sfl_cli.errors import SflError
 
 FORMAT_VERSION = 1
 METADATA_KEY = b"sfl"
+SHIPPED_DATA = "shipped"  # the folder inside the installed package that holds levelsets/*.parquet
+
+
+def shipped_path(name: str) -> Path:
+    """The path of the level set `name` shipped with sfl (e.g. "minigrid-10k.parquet"): the installed
+    package's data if sfl was installed from a wheel, else the checkout's `levelsets/`."""
+    installed = importlib.resources.files("sfl_cli") / SHIPPED_DATA
+    folder = installed if installed.is_dir() else Path(__file__).resolve().parents[1] / "levelsets"
+    return Path(folder) / name
 
 
 @dataclasses.dataclass

@@ -28,7 +28,6 @@ from sfl_cli import curricula, distributed, envs, levelsets, rollout
 from sfl_cli.agents import networks, policy, ppo
 from sfl_cli.curricula import scores
 
-LEVELSETS = Path(__file__).resolve().parents[1] / "levelsets"
 TEST_SETS = {"minigrid": ("minigrid_holdout.parquet", None), "jaxnav": ("jaxnav_test_maps.parquet", "single"),
              "jaxnav-multi": ("jaxnav_test_maps.parquet", "multi")}
 
@@ -298,7 +297,7 @@ def load_test_set(env_name: str) -> TestSet | None:
     if env_name not in TEST_SETS:
         return None
     file_name, collection = TEST_SETS[env_name]
-    level_set = levelsets.read(LEVELSETS / file_name)
+    level_set = levelsets.read(levelsets.shipped_path(file_name))
     rows = np.arange(len(level_set))
     if collection is not None:
         rows = np.array([i for i, c in enumerate(level_set.column("collections")) if collection in list(c)])

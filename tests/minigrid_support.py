@@ -6,7 +6,7 @@ import jax
 import numpy as np
 
 
-HOLDOUT = Path(__file__).resolve().parents[2] / "shared" / "levels" / "minigrid_holdout.txt"
+HOLDOUT = Path(__file__).resolve().parents[1] / "levelsets" / "sources" / "minigrid_holdout.txt"
 LEFT, RIGHT, FORWARD = 0, 1, 2
 DIRS = [(1, 0), (0, 1), (-1, 0), (0, -1)]  # written out here, not imported from the code under test
 

@@ -205,7 +205,7 @@ def test_bad_input(run_cli, tiny_minigrid_runs, level_file, tmp_path):
     pq.write_table(flagged, unsolvable)
     output = tmp_path / "out.png"
     cases = [
-        (["cvar", dr, "--levels", train.LEVELSETS / "jaxnav_test_maps.parquet"], "is a minigrid run but"),
+        (["cvar", dr, "--levels", levelsets.shipped_path("jaxnav_test_maps.parquet")], "is a minigrid run but"),
         (["cvar", dr, "--levels", level_file, "--alpha", 0], "outside (0, 100]"),
         (["cvar", dr, "--levels", level_file, "--alpha", 150], "outside (0, 100]"),
         (["cvar", dr, "--levels", empty], "holds no levels"),

@@ -16,7 +16,7 @@ from sfl_cli.errors import SflError
 
 from jaxnav_support import open_map
 
-TEST_MAPS = Path(__file__).resolve().parents[2] / "shared" / "levels" / "jaxnav_test_maps.json"
+TEST_MAPS = Path(__file__).resolve().parents[1] / "levelsets" / "sources" / "jaxnav_test_maps.json"
 
 
 class Compiled:

@@ -1,5 +1,6 @@
 """The Parquet level-set store and deterministic generation."""
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -16,8 +17,7 @@ from sfl_cli.envs.minigrid import parse_named_levels
 from sfl_cli.errors import SflError
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "levelsets"
-SHARED = ROOT.parent / "shared"
+SOURCES = ROOT / "levelsets" / "sources"
 
 
 def assert_same_levels(a, b):
@@ -172,20 +172,40 @@ def test_too_rare_solvable_levels_fail_clearly(tmp_path, monkeypatch):
 
 
 def test_shipped_minigrid_sets_regenerate():
-    shipped = levelsets.read(SHIPPED / "minigrid-10k.parquet", expected_env="minigrid")
+    shipped = levelsets.read(levelsets.shipped_path("minigrid-10k.parquet"), expected_env="minigrid")
     assert len(shipped) == 10_000 and shipped.column("solvable").all()
     env = envs.make("minigrid")
     chunks = list(generate.sample_levels(env, env.default_params, 10_000, seed=0, solvable_only=True))
     assert_same_levels(jax.tree.map(lambda *xs: np.concatenate(xs), *[c.levels for c in chunks]), shipped.levels)
-    holdout = levelsets.read(SHIPPED / "minigrid_holdout.parquet")
-    names, levels = parse_named_levels((SHARED / "levels" / "minigrid_holdout.txt").read_text())
+    holdout = levelsets.read(levelsets.shipped_path("minigrid_holdout.parquet"))
+    names, levels = parse_named_levels((SOURCES / "minigrid_holdout.txt").read_text())
     assert holdout.column("name").tolist() == names and len(names) == 8
     assert_same_levels(holdout.levels, jax.tree.map(lambda *xs: np.stack(xs), *levels))
 
 
+def test_a_checkout_reads_the_shipped_sets_from_levelsets():
+    """levelsets/ is the one copy: a checkout reads it; only a wheel has the package data sfl_cli/shipped/."""
+    assert levelsets.shipped_path("minigrid-10k.parquet") == ROOT / "levelsets" / "minigrid-10k.parquet"
+    assert not (ROOT / "sfl_cli" / levelsets.SHIPPED_DATA).exists()
+
+
+def test_hand_designed_sets_rebuild_from_their_sources_in_the_repository(tmp_path):
+    spec = importlib.util.spec_from_file_location("build_levelsets", ROOT / "scripts" / "build_levelsets.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    build.build_minigrid_holdout(SOURCES / "minigrid_holdout.txt", tmp_path / "minigrid_holdout.parquet")
+    build.build_jaxnav_test_maps(SOURCES / "jaxnav_test_maps.json", tmp_path / "jaxnav_test_maps.parquet")
+    for name in ("minigrid_holdout.parquet", "jaxnav_test_maps.parquet"):
+        rebuilt, shipped = pq.read_table(tmp_path / name), pq.read_table(levelsets.shipped_path(name))
+        assert rebuilt.replace_schema_metadata(None).equals(shipped.replace_schema_metadata(None)), name
+        rebuilt_meta, shipped_meta = ({k: v for k, v in json.loads(t.schema.metadata[b"sfl"]).items() if k != "sfl_version"}
+                                      for t in (rebuilt, shipped))
+        assert rebuilt_meta == shipped_meta, name
+
+
 @pytest.mark.parametrize("name", ["jaxnav", "jaxnav-multi"])
 def test_shipped_jaxnav_sets_regenerate(name):
-    shipped = levelsets.read(SHIPPED / f"{name}-10k.parquet", expected_env=name)
+    shipped = levelsets.read(levelsets.shipped_path(f"{name}-10k.parquet"), expected_env=name)
     assert len(shipped) == 10_000 and shipped.column("solvable").all()
     env = envs.make(name)
     (chunk,) = generate.sample_levels(env, env.default_params, 256, seed=0, solvable_only=True)

@@ -2,7 +2,6 @@
 command end to end on the tiny runs (collection, --levels reuse, --json, --plot) and `--buffers`."""
 
 import json
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +17,6 @@ from sfl_cli.analysis import score_analysis as analysis
 from sfl_cli.curricula import scores
 from sfl_cli.errors import SflError
 
-SHIPPED = Path(__file__).resolve().parents[1] / "levelsets"
 # Collection rolls past Minigrid's 250-step limit, so every level completes an episode (failures too).
 TINY = ["--per-bin", 2, "--collect-steps", 260, "--collect-batch", 16, "--max-batches", 2, "--copies", 2,
         "--steps", 260]
@@ -199,7 +197,7 @@ def test_levels_file_is_reused_without_collection(collected, tiny_minigrid_runs,
     (["--seed", 7], "has seeds 0, 1, not 7"),
     (["--per-bin", 0], "--per-bin must be at least 1"),
     (["--copies", -1], "--copies must be at least 1"),
-    (["--levels", SHIPPED / "jaxnav-10k.parquet"], "holds jaxnav levels, but minigrid levels are needed"),
+    (["--levels", levelsets.shipped_path("jaxnav-10k.parquet")], "holds jaxnav levels, but minigrid levels are needed"),
     (["--levels", "missing.parquet"], "missing.parquet: no such file"),
 ])
 def test_bad_input_is_one_line_and_writes_nothing(run_cli, tiny_minigrid_runs, tmp_path, extra, message):
@@ -211,7 +209,7 @@ def test_bad_input_is_one_line_and_writes_nothing(run_cli, tiny_minigrid_runs, t
 
 def test_levels_of_another_size_are_refused(run_cli, tiny_minigrid_runs, tmp_path):
     # a 5x7 Minigrid level set, written by hand (the run's network sees 13x13 mazes)
-    metadata = json.loads(pq.read_schema(SHIPPED / "minigrid_holdout.parquet").metadata[b"sfl"])
+    metadata = json.loads(pq.read_schema(levelsets.shipped_path("minigrid_holdout.parquet")).metadata[b"sfl"])
     metadata["env_params"].update(height=5, width=7, n_walls=3)
     wall_map = [[False] * 35]
     table = pa.table({"wall_map": pa.array(wall_map, pa.list_(pa.bool_())), "agent_pos": pa.array([[1, 1]], pa.list_(pa.int32())),

@@ -271,7 +271,7 @@ def test_a_meta_update_steps_ppo_once_per_chunk_and_the_schedule_counts_them(xla
 def test_cvar_on_rulesets_rolls_one_trial_per_level(xland_runs, run_cli, tmp_path):
     """On 8 of 16 shipped rulesets with the run's 24-step episode limit (so each trial is short)."""
     run_dir = xland_runs("dr")
-    shipped = levelsets.read(train.LEVELSETS / "xland-10k.parquet").head(16)
+    shipped = levelsets.read(levelsets.shipped_path("xland-10k.parquet")).head(16)
     path = levelsets.write(tmp_path / "rulesets.parquet", "xland", shipped.levels,
                            params=train.load_run(run_dir).trainer.env_params)
     code, out, err = run_cli("cvar", run_dir, "--levels", path, "--num-levels", 8, "--episodes", 3, "--json")

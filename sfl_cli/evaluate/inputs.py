@@ -83,7 +83,7 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | 
         raise SflError(f"--num-levels must be at least 1, got {count}")
     env_name = common_env(runs)
     if path is None:
-        path = train.LEVELSETS / SHIPPED_LEVELS.get(env_name, f"{env_name}-10k.parquet")
+        path = levelsets.shipped_path(SHIPPED_LEVELS.get(env_name, f"{env_name}-10k.parquet"))
         if not path.exists():
             raise SflError(f"no shipped level set for {env_name} ({path.name}); give one with --levels")
     level_set = levelsets.read(path)
