@@ -64,15 +64,18 @@ PLR = dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_rat
 # XLand's PLR: the paper's table (no other published setting), rank prioritisation.
 PLR_ENV = {"xland": dict(capacity=40000, replay_prob=0.95, prioritization="rank", temperature=1.0)}
 ACCEL = {"minigrid": dict(num_edits=20), "jaxnav": dict(num_edits=20), "jaxnav-multi": dict(num_edits=20)}
-# Where the paper's table differs from the published code.
+# Where the paper's table ("Learning Hyperparameters"; tests/test_presets.py transcribes it) differs from the
+# published code. A blank cell of the table repeats the cell to its left: Minigrid's PPO is JaxNav's (lr 2.4e-4).
 PAPER_TABLE = {
     "jaxnav": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0,
                "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
-    "jaxnav-multi": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0,
-                     "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
-    "minigrid": {"plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
+    "minigrid": {"ppo.lr": 2.4e-4, "plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
     "xland": {"sfl.refresh_every": 4},  # PPO and PLR: as published
 }
+PAPER_TABLE["jaxnav-multi"] = PAPER_TABLE["jaxnav"]
+# The table lists ACCEL's level buffer apart from PLR's: JaxNav 8000 levels, rank, β 1.0 (Minigrid: as its PLR).
+PAPER_TABLE_ACCEL = {env: {"plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0}
+                     for env in ("jaxnav", "jaxnav-multi")}
 # Not the paper's setting: small enough to run on a 2-core CPU in minutes, on easier levels (Minigrid 25
 # walls, JaxNav fill 0.3 as in the paper's easy-level analysis), with a larger step size (JaxNav: lr 1e-3,
 # clip 0.2) so that learning shows within the run. SFL's rollouts stay several episode limits long (JaxNav
@@ -131,7 +134,8 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
             raise SflError(f"{method} needs a level mutator; env {env!r} has none (use plr or robust-plr)")
         config["accel"] = dict(ACCEL[env])
     cpu = {**CPU[env], **(CPU_PLR.get(env, {}) if method in PLR_METHODS else {})}
-    overrides = {"paper": {}, "paper-table": PAPER_TABLE[env], "cpu": cpu}[name]
+    table = {**PAPER_TABLE[env], **(PAPER_TABLE_ACCEL.get(env, {}) if method in ACCEL_METHODS else {})}
+    overrides = {"paper": {}, "paper-table": table, "cpu": cpu}[name]
     return apply_overrides(config, {k: v for k, v in overrides.items() if k.split(".")[0] in config},
                            allow_new_env_params=True)
 

@@ -128,7 +128,7 @@ def test_presets_hold_the_published_and_the_paper_table_settings():
     assert minigrid["plr"]["temperature"] == 1.0 and minigrid["accel"]["num_edits"] == 20
     for env in ("jaxnav", "jaxnav-multi"):
         table = configuration.preset(env, "accel", "paper-table")
-        assert table["plr"]["capacity"] == 1000 and table["plr"]["topk_k"] == 32 and table["accel"]["num_edits"] == 5
+        assert table["plr"]["capacity"] == 8000 and table["plr"]["prioritization"] == "rank" and table["accel"]["num_edits"] == 5
     oracle = configuration.preset("minigrid", "perfect-regret")
     assert oracle["sfl"] == {**configuration.SFL["minigrid"], "score": "perfect_regret"}
 
