@@ -12,7 +12,8 @@ import pyarrow.parquet as pq
 import pytest
 from scipy import stats as scipy_stats
 
-from sfl_cli import levelsets, runs
+from sfl_cli import config as configuration
+from sfl_cli import levelsets, runs, train
 from sfl_cli.analysis import score_analysis as analysis
 from sfl_cli.curricula import scores
 from sfl_cli.errors import SflError
@@ -91,12 +92,35 @@ def test_level_summary_over_copies_by_hand():
     np.testing.assert_allclose(analysis.success_rates(summary["successes"], summary["episodes"]), [2 / 3, 0, np.nan])
     np.testing.assert_allclose(summary["learnability"], [2 / 9, 0, 0], rtol=1e-6)
     np.testing.assert_allclose(summary["mean_return"], [(0.5 * 2 + 1.0) / 3, 0.1, np.nan], rtol=1e-6)
-    # MaxMC with each copy's own R_max: (0.8-0.3 + 1.0-0.2)/2; level 1: copy 3 (-inf) is left out
-    np.testing.assert_allclose(summary["maxmc"], [0.65, -0.3, np.nan], rtol=1e-6)
+    # MaxMC with the level's R_max, the highest return over its copies: level 0's is copy 1's 1.0, so
+    # (1.0-0.3 + 1.0-0.2)/2 (each copy's own, 0.8 and 1.0, would give 0.65); level 1: copy 3 (-inf) is left out
+    np.testing.assert_allclose(summary["maxmc"], [0.75, -0.3, np.nan], rtol=1e-6)
     np.testing.assert_allclose(summary["pvl"], [0.3, 0.05, np.nan], rtol=1e-6)
     np.testing.assert_allclose(summary["l1_value_loss"], [0.4, 0.1, np.nan], rtol=1e-6)
     # population std of V over the level's active steps: {1,3,5,7} and {2,4,4}
     np.testing.assert_allclose(summary["value_std"], [np.sqrt(5), np.sqrt(8 / 9), np.nan], rtol=1e-6)
+
+
+@pytest.mark.parametrize("env_name,network,trial_return", [
+    ("xland", {"network.embed_size": "4", "network.gru_size": "8", "network.head_size": "8"}, True),
+    ("minigrid", {"network.lstm_size": "8", "network.head_size": "8"}, False)])
+def test_scoring_takes_the_trial_return_on_a_meta_rl_env(monkeypatch, env_name, network, trial_return):
+    """XLand's episodes are parts of one trial: the scorer's GAE runs on across them, as training's does
+    (train.agent_advantages with trial_return, whose semantics tests/test_xland_train.py checks by hand).
+    Traced only (jax.eval_shape): nothing compiles."""
+    asked = []
+    advantages = train.agent_advantages
+    monkeypatch.setattr(train, "agent_advantages", lambda *args, **kwargs: asked.append(
+        kwargs.get("trial_return", False)) or advantages(*args, **kwargs))
+    config = configuration.resolve(env_name, "dr", "cpu", overrides={"ppo.num_envs": "2", **network})
+    trainer = train.trainer_for(config)
+    state = jax.eval_shape(trainer.init, train.seed_keys(config))
+    params = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), state.train_state.params)
+    levels = jax.eval_shape(jax.vmap(lambda key: trainer.env.sample_level(key, trainer.env_params)),
+                            jax.random.split(jax.random.PRNGKey(0), 2))
+    score = analysis._scorer.__wrapped__(trainer, 2, 16)  # a fresh jit, so it is traced here
+    assert jax.eval_shape(score, params, jax.random.PRNGKey(0), levels)["pvl"].shape == (2,)
+    assert asked == [trial_return]
 
 
 # --- statistics ----------------------------------------------------------------------------------
@@ -306,3 +330,18 @@ def test_buffers_on_the_tiny_runs_and_bad_input(run_cli, tiny_minigrid_runs, tmp
     (tmp_path / "config.json").write_text((tiny_minigrid_runs["dr"] / "config.json").read_text())
     code, _, err = run_cli("score-analysis", "--buffers", tmp_path)
     assert code == 1 and "has no metrics.parquet yet" in err
+
+
+@pytest.mark.parametrize("extra,named", [
+    (["--seed", 0], "--seed does not apply"),
+    (["--bins", 10], "--bins does not apply"),  # refused when given, even at its default value
+    (["--copies", 3, "--steps", 64], "--copies, --steps do not apply"),
+    (["--per-bin", 5, "--collect-steps", 9, "--collect-batch", 4, "--max-batches", 2, "--sample-seed", 1],
+     "--per-bin, --collect-steps, --collect-batch, --max-batches, --sample-seed do not apply"),
+])
+def test_buffers_refuse_the_options_of_the_level_analysis(run_cli, tiny_minigrid_runs, tmp_path, extra, named):
+    out = tmp_path / "out"
+    code, stdout, err = run_cli("score-analysis", "--buffers", tiny_minigrid_runs["dr"], *extra, "--plot", "--out", out)
+    assert code == 1 and stdout == "" and len(err.strip().splitlines()) == 1
+    assert f"{named} to --buffers" in err and "it takes --out, --json and --plot" in err
+    assert not out.exists()

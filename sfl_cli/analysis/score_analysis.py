@@ -4,8 +4,9 @@
    success-rate bin ((−inf, 1/B], (1/B, 2/B], …, ((B−1)/B, 1]) until every bin holds `per_bin`, or a bound
    on batches is reached; the bins left short are reported.
 2. Scoring: every level is rolled in `copies` parallel copies for `num_steps` steps with auto-replay; GAE
-   with the run's γ and λ; `scores.episode_stats` per copy; then per level: success, mean return,
-   learnability, MaxMC, PVL, L1 value loss and the standard deviation of V.
+   with the run's γ and λ (on a meta-RL env, XLand, over the whole trial, as training does);
+   `scores.episode_stats` per copy; then per level: success, mean return, learnability, MaxMC, PVL, L1
+   value loss and the standard deviation of V.
 3. Pearson r and p of every score against success and against return.
 
 Buffer analysis (the paper's Table 7): from a run's metrics, the mean and median learnability and success of
@@ -156,9 +157,9 @@ def level_summary(stats: scores.EpisodeStats, values, masks, copies: int) -> dic
     - `episodes`, `successes` [C, A]: completed episodes and successes over all copies (success and
       learnability pool them: p = successes / episodes, learnability p(1−p) summed over agents);
     - `mean_return`: the team return averaged over every completed episode of every copy;
-    - `maxmc` (R_max = the highest return of that copy), `pvl`, `l1_value_loss`: the mean over the copies
-      with a completed episode (a copy without one scores −inf and is left out; NaN if no copy has one);
-      `scored_copies` counts them;
+    - `maxmc`, `pvl`, `l1_value_loss`: the mean over the copies with a completed episode (a copy without one
+      scores −inf and is left out; NaN if no copy has one); `scored_copies` counts them. MaxMC's R_max is the
+      level's (SPEC §2, §6): the highest return over all its copies, per agent;
     - `value_std`: the standard deviation of V over every active step of every copy.
     """
     levels = stats.completed.shape[0] // copies
@@ -175,13 +176,15 @@ def level_summary(stats: scores.EpisodeStats, values, masks, copies: int) -> dic
         total = jnp.sum(jnp.where(scored, per_level(per_copy), 0.0), axis=1)
         return jnp.where(scored_copies > 0, total / jnp.maximum(scored_copies, 1), jnp.nan)
 
+    level_max_return = jnp.repeat(per_level(stats.max_return).max(axis=1), copies, axis=0)  # [C·copies, A]
+
     by_level = lambda x: jnp.moveaxis(x, 0, 1).reshape(levels, -1)  # [T, B, A] -> [C, copies·T·A]
     value, mask = by_level(values), by_level(masks.astype(jnp.float32))
     active = jnp.sum(mask, axis=1)
     mean_value = jnp.sum(value * mask, axis=1) / jnp.maximum(active, 1)
     variance = jnp.sum(mask * (value - mean_value[:, None]) ** 2, axis=1) / jnp.maximum(active, 1)
     return {"episodes": episodes, "successes": successes, "mean_return": mean_return, "learnability": learnability,
-            "maxmc": over_scored_copies(scores.max_mc(stats, stats.max_return)),
+            "maxmc": over_scored_copies(scores.max_mc(stats, level_max_return)),
             "pvl": over_scored_copies(scores.pvl(stats)), "l1_value_loss": over_scored_copies(scores.l1_value_loss(stats)),
             "scored_copies": scored_copies, "value_std": jnp.where(active > 0, jnp.sqrt(variance), jnp.nan)}
 
@@ -198,7 +201,7 @@ def _scorer(trainer, copies: int, num_steps: int):
         start = rollout.begin(env, env_params, key_begin, repeated, trainer.initial_hidden, agents)
         final, trajectory = rollout.collect(env, env_params, trainer.policy, params, key_collect, start, num_steps)
         _, _, _, last_value = trainer.policy(params, final.hidden, final.obs, final.resets, key_value)
-        _, advantages, _ = train.agent_advantages(trajectory, final, last_value, gamma, lam)
+        _, advantages, _ = train.agent_advantages(trajectory, final, last_value, gamma, lam, trial_return=env.meta_rl)
         stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones,
                                      trajectory.masks, trajectory.success)
         return level_summary(stats, trajectory.values, trajectory.masks, copies)

@@ -12,13 +12,24 @@ from sfl_cli.cli.common import app, print_json, progress_bar, stderr, stdout
 from sfl_cli.errors import SflError
 
 
+BUFFER_OPTIONS = ("run_dirs", "buffers", "out", "as_json", "plot")  # what --buffers takes; the rest are refused
+
+
+def _given_options(ctx: typer.Context) -> list[str]:
+    """The options given on the command line that --buffers does not take, as the user spelled them."""
+    return [param.opts[0] for param in ctx.command.params if param.name not in BUFFER_OPTIONS
+            and ctx.get_parameter_source(param.name).name == "COMMANDLINE"]
+
+
 @app.command("score-analysis")
 def score_analysis(
+    ctx: typer.Context,
     run_dirs: List[Path] = typer.Argument(..., metavar="RUN...", help="A run directory written by `sfl train` "
                                           "(with --buffers: one or more)."),
     buffers: bool = typer.Option(False, "--buffers", help="Buffer analysis (paper Table 7) of every RUN from its "
                                  "metrics: mean and median learnability and success of the levels its curriculum "
-                                 "trains on, averaged over training, mean ± std over seeds. Uses --out, --json, --plot."),
+                                 "trains on, averaged over training, mean ± std over seeds. Takes --out, --json and --plot; "
+                                 "the options of the level analysis are refused."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Trained seed of RUN to analyse (default: its first)."),
     levels: Optional[Path] = typer.Option(None, "--levels", help="Score this level set instead of collecting one, "
                                           "e.g. the levels.parquet an earlier analysis wrote."),
@@ -42,8 +53,10 @@ def score_analysis(
     from sfl_cli.analysis import score_analysis as analysis
 
     if buffers:
-        if levels is not None:
-            raise SflError("--levels does not apply to --buffers (it reads the runs' metrics)")
+        refused = _given_options(ctx)
+        if refused:
+            raise SflError(f"{', '.join(refused)} {'does' if len(refused) == 1 else 'do'} not apply to --buffers "
+                           "(it reads the runs' metrics; it takes --out, --json and --plot)")
         summary = analysis.run_buffer_analysis(run_dirs, out, plot)
         print_json(summary) if as_json else print_buffer_analysis(summary)
         return
