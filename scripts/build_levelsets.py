@@ -49,8 +49,9 @@ def build_jaxnav_test_maps(source: Path, output: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sources", type=Path, default=Path("levelsets/sources"))
-    parser.add_argument("--out", type=Path, default=Path("levelsets"))
+    parser.add_argument("--sources", type=Path, default=Path("levelsets/sources"),
+                        help="folder holding minigrid_holdout.txt and jaxnav_test_maps.json")
+    parser.add_argument("--out", type=Path, default=Path("levelsets"), help="folder the level sets are written to")
     args = parser.parse_args()
     args.out.mkdir(exist_ok=True)
     build_minigrid_holdout(args.sources / "minigrid_holdout.txt", args.out / "minigrid_holdout.parquet")
