@@ -213,3 +213,18 @@ def test_json_of_a_trained_run_equals_the_parquet_means(tiny_minigrid_runs, run_
     assert curve["x"] == [update + 1 for update in by_update.mean().index]
     assert curve["mean"] == close(by_update.mean().tolist())
     assert curve["se"] == close((by_update.std(ddof=1) / np.sqrt(2)).tolist())
+
+
+def test_ci_band_over_two_seeds_by_hand(dr_run, run_cli):
+    """Two seeds a, b: the resampled means are a, (a+b)/2 and b with probabilities 1/4, 1/2, 1/4, so the
+    95 % percentile interval is [min(a, b), max(a, b)] at every point."""
+    code, out, _ = run_cli("curves", dr_run, "--metric", "mean_return", "--x", "updates", "--ci", 95, "--json")
+    report = json.loads(out)
+    curve = report["runs"][0]["metrics"]["mean_return"]
+    assert code == 0 and report["band"] == "ci" and report["ci_level"] == 95 and report["bootstrap_samples"] == 2000
+    assert curve["ci"] == [[min(a, b) for a, b in zip(RETURNS[0], RETURNS[1])],
+                           [max(a, b) for a, b in zip(RETURNS[0], RETURNS[1])]]
+    again = json.loads(run_cli("curves", dr_run, "--metric", "mean_return", "--ci", 95, "--json")[1])
+    assert again == json.loads(run_cli("curves", dr_run, "--metric", "mean_return", "--ci", 95, "--json")[1])
+    code, out, err = run_cli("curves", dr_run, "--ci", 120)
+    assert code == 1 and out == "" and "--ci 120" in err and len(err.strip().splitlines()) == 1

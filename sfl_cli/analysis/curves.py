@@ -137,8 +137,10 @@ def _numbers(values, integral: bool = False) -> list:
             for value in np.asarray(values, np.float64)]
 
 
-def run_curves(run_dir, config: dict, metrics, x: str, smooth: int = 1) -> dict:
-    """One run's {run, env, method, seeds, metrics: {M: {x, mean, se, per_seed: {seed: [...]}}}}."""
+def run_curves(run_dir, config: dict, metrics, x: str, smooth: int = 1, bootstrap=None) -> dict:
+    """One run's {run, env, method, seeds, metrics: {M: {x, mean, se, per_seed: {seed: [...]}}}}; with
+    `bootstrap` (a statistics.Bootstrap) each curve also has ci: [low [...], high [...]], the bootstrap
+    interval over seeds of the mean at each point (null where a seed has no value or there is one seed)."""
     columns = ["update", "seed"] + ([] if x == "updates" else [x]) + list(metrics)
     table = pq.read_table(Path(run_dir) / runs.METRICS, columns=list(dict.fromkeys(columns)))
     seeds, seed_index = np.unique(table.column("seed").to_numpy(), return_inverse=True)
@@ -166,15 +168,23 @@ def run_curves(run_dir, config: dict, metrics, x: str, smooth: int = 1) -> dict:
         band = band_over_seeds(smoothed)
         curves[metric] = {"x": _numbers(x_values, integral), "mean": _numbers(band["mean"]), "se": _numbers(band["se"]),
                           "per_seed": {str(int(seed)): _numbers(row) for seed, row in zip(seeds, smoothed)}}
+        if bootstrap is not None:
+            from sfl_cli import statistics
+
+            low, high = statistics.mean_interval(smoothed, bootstrap.level, bootstrap.samples, bootstrap.seed,
+                                                 bootstrap.method)
+            curves[metric]["ci"] = [_numbers(low), _numbers(high)]
     if empty:
         raise SflError(f"{run_dir} has no value of {', '.join(empty)} in any row (never logged, or NaN throughout)")
     return {"run": str(run_dir), "env": config["env"]["name"], "method": config["method"],
             "seeds": [int(seed) for seed in seeds], "metrics": curves}
 
 
-def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 1, per_level: bool = False) -> dict:
-    """Curves of every run -> {x, x_label, env, smooth, band, metrics, runs: [run_curves(...)]}. SflError, one
-    line naming every run's missing metric or counter, when any is missing or the runs' envs differ."""
+def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 1, per_level: bool = False,
+           bootstrap=None) -> dict:
+    """Curves of every run -> {x, x_label, env, smooth, band ("se", or "ci" with `bootstrap`: then also
+    ci_level, bootstrap_samples), metrics, runs: [run_curves(...)]}. SflError, one line naming every run's
+    missing metric or counter, when any is missing or the runs' envs differ."""
     _check_options(x, smooth)
     metrics = list(dict.fromkeys(metrics or DEFAULT_METRICS))
     configs, schemas = zip(*[_read(run_dir) for run_dir in run_dirs])
@@ -188,10 +198,12 @@ def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 
     curves_of_runs = []
     for run_dir, config in zip(run_dirs, configs):
         try:
-            curves_of_runs.append(run_curves(run_dir, config, metrics, x, smooth))
+            curves_of_runs.append(run_curves(run_dir, config, metrics, x, smooth, bootstrap))
         except SflError as error:
             problems.append(str(error))
     if problems:
         raise SflError("; ".join(problems))
-    return {"x": x, "x_label": f"{x} ({X_AXES[x]})", "env": env, "smooth": smooth, "band": "se", "metrics": metrics,
+    band = {"band": "se"} if bootstrap is None else {"band": "ci", "ci_level": bootstrap.level,
+                                                    "bootstrap_samples": bootstrap.samples}
+    return {"x": x, "x_label": f"{x} ({X_AXES[x]})", "env": env, "smooth": smooth, **band, "metrics": metrics,
             "runs": curves_of_runs}

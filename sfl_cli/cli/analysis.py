@@ -158,6 +158,15 @@ def training_curves(
                                "i-W+1..i (fewer at the start). 1: no smoothing."),
     per_level: bool = typer.Option(False, "--per-level", help="Draw test_success per named test level (the "
                                    "test_success/<name> columns), one panel each, in place of their mean."),
+    ci: Optional[float] = typer.Option(None, "--ci", metavar="LEVEL", help="Band the LEVEL % bootstrap confidence "
+                                       "interval over seeds of the mean (seeds resampled with replacement) instead of "
+                                       "± SE; the JSON gains ci: [low, high] per curve, ci_level, bootstrap_samples "
+                                       "(docs/statistics.md)."),
+    bootstrap_samples: int = typer.Option(2000, "--bootstrap-samples", metavar="B", help="Bootstrap resamples for --ci."),
+    bootstrap_seed: int = typer.Option(0, "--bootstrap-seed", metavar="S", help="Seed of the bootstrap's draws for "
+                                       "--ci: the same seed gives the same intervals."),
+    ci_method: str = typer.Option("percentile", "--ci-method", help="percentile (default) or bca (scipy's "
+                                  "bias-corrected and accelerated interval)."),
 ):
     """Training curves: each metric of each run against one counter of the compute ledger, mean ± SE over
     seeds (SE = std(ddof=1)/sqrt(seeds)), at the updates where the metric was logged (test_success: every
@@ -165,9 +174,12 @@ def training_curves(
     from sfl_cli import atomic
     from sfl_cli.analysis import curves as analysis
 
+    from sfl_cli import statistics
+
+    bootstrap = statistics.Bootstrap.from_options(ci, bootstrap_samples, bootstrap_seed, ci_method)
     if plot is not None:
         atomic.check_writable(plot)
-    report = analysis.curves(run_dirs, metrics, x, smooth, per_level)
+    report = analysis.curves(run_dirs, metrics, x, smooth, per_level, bootstrap)
     if plot is not None:
         from sfl_cli.plotting.curves import curves_figure
 
@@ -191,10 +203,16 @@ def print_curves(report: dict) -> None:
     from rich import box
 
     smoothing = f", trailing moving average over {report['smooth']} points" if report["smooth"] > 1 else ""
-    mean_se = lambda curve, at: f"{_number(curve['mean'][at])} ± {_number(curve['se'][at])}"
+    def mean_se(curve, at):
+        if "ci" in curve:
+            return f"{_number(curve['mean'][at])} [{_number(curve['ci'][0][at])}, {_number(curve['ci'][1][at])}]"
+        return f"{_number(curve['mean'][at])} ± {_number(curve['se'][at])}"
+
+    band = (f"mean [{report['ci_level']:g} % bootstrap CI over seeds]" if report.get("band") == "ci"
+            else "mean ± SE over seeds")
     for run in report["runs"]:
         table = Table(title=f"{Path(run['run']).name} ({run['method']} on {report['env']}, {len(run['seeds'])} "
-                            f"seed(s)) against {report['x_label']}: mean ± SE over seeds{smoothing}",
+                            f"seed(s)) against {report['x_label']}: {band}{smoothing}",
                       header_style="bold", box=box.SIMPLE_HEAD, pad_edge=False)
         table.add_column("metric", no_wrap=True)
         for column in ("points", "x reached", "first", "last"):

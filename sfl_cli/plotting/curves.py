@@ -12,9 +12,12 @@ from sfl_cli.plotting import plt, save
 
 
 def _line(curve: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, mean and the band's (low, high) of one curve: mean ± SE (no band where SE is undefined)."""
+    """x, mean and the band's (low, high) of one curve: its bootstrap CI where it has one, else mean ± SE (no
+    band where it is undefined)."""
     as_array = lambda values: np.array([np.nan if value is None else value for value in values], np.float64)
     x, mean, se = as_array(curve["x"]), as_array(curve["mean"]), as_array(curve["se"])
+    if "ci" in curve:
+        return x, mean, (as_array(curve["ci"][0]), as_array(curve["ci"][1]))
     return x, mean, (mean - se, mean + se)
 
 
@@ -42,5 +45,7 @@ def curves_figure(report: dict, path, columns: int = 3):
         axis.axis("off")
     axes.flat[0].legend(fontsize=8)
     smoothing = f", trailing moving average over {report['smooth']} points" if report["smooth"] > 1 else ""
-    figure.suptitle(f"{report['env']} against {report['x']}: mean ± SE over seeds{smoothing}", fontsize=10)
+    band = (f"mean, {report['ci_level']:g} % bootstrap CI over seeds" if report.get("band") == "ci"
+            else "mean ± SE over seeds")
+    figure.suptitle(f"{report['env']} against {report['x']}: {band}{smoothing}", fontsize=10)
     return save(figure, path)
