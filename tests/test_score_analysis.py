@@ -269,24 +269,25 @@ def _run_with_metrics(tmp_path, source_run, name, columns):
 
 
 def test_buffers_by_hand(run_cli, tiny_minigrid_runs, tmp_path):
+    """Table 7 from the probe alone: DR's probe_* (its fresh levels), SFL's probe_buffer_* (its buffer), each
+    quantity averaged over the probed updates per seed, mean ± std (ddof 0) over seeds."""
     nan = float("nan")
-    levels = {f"levels_{q}": [[0.1, 0.1, 0.1], [0.3, 0.3, 0.3]] for q in analysis.QUANTITIES}
-    levels["levels_success_mean"] = [[0.2, nan, 0.4], [0.5, 0.7, 0.9]]  # an update without an episode is skipped
-    dr = _run_with_metrics(tmp_path, tiny_minigrid_runs["dr"], "dr", levels)
-    # SFL (score learnability): its buffer's score is the buffer's learnability; preferred to levels_*
+    probe = {f"probe_{q}": [[0.1, 0.1, 0.1], [0.3, 0.3, 0.3]] for q in analysis.QUANTITIES}
+    probe["probe_success_mean"] = [[0.2, nan, 0.4], [0.5, 0.7, 0.9]]  # an update without a probe is skipped
+    old = {f"levels_{q}": [[0.9, 0.9, 0.9], [0.9, 0.9, 0.9]] for q in analysis.QUANTITIES}  # never read
+    dr = _run_with_metrics(tmp_path, tiny_minigrid_runs["dr"], "dr", {**probe, **old})
     sfl = _run_with_metrics(tmp_path, tiny_minigrid_runs["sfl"], "sfl", {
-        **{column: [[0.0, 0.0]] for column in levels},
-        "buffer_score_mean": [[0.2, 0.24]], "buffer_score_median": [[0.25, 0.25]],
-        "buffer_success_mean": [[0.5, 0.6]], "buffer_success_median": [[0.5, 0.5]]})
+        **{f"probe_{q}": [[0.0, 0.0]] for q in analysis.QUANTITIES},
+        "probe_buffer_learnability_mean": [[0.2, 0.24]], "probe_buffer_learnability_median": [[0.25, 0.25]],
+        "probe_buffer_success_mean": [[0.5, 0.6]], "probe_buffer_success_median": [[0.5, 0.5]],
+        "buffer_score_mean": [[0.9, 0.9]]})
     code, stdout, err = run_cli("score-analysis", "--buffers", dr, sfl, "--json", "--plot", "--out", tmp_path / "out")
     assert code == 0, err
     summary = json.loads(stdout)
     rows = {row["method"]: row for row in summary["runs"]}
     assert rows["dr"]["seeds"] == [0, 1] and rows["dr"]["updates"] == 3 and rows["sfl"]["seeds"] == [0]
-    assert rows["dr"]["columns"] == {q: f"levels_{q}" for q in analysis.QUANTITIES}
-    assert rows["sfl"]["columns"] == {"learnability_mean": "buffer_score_mean",
-                                      "learnability_median": "buffer_score_median",
-                                      "success_mean": "buffer_success_mean", "success_median": "buffer_success_median"}
+    assert rows["dr"]["columns"] == {q: f"probe_{q}" for q in analysis.QUANTITIES}
+    assert rows["sfl"]["columns"] == {q: f"probe_buffer_{q}" for q in analysis.QUANTITIES}
     success = rows["dr"]["success_mean"]
     np.testing.assert_allclose(success["per_seed"], [0.3, 0.7])
     np.testing.assert_allclose([success["mean"], success["std"]], [0.5, 0.2])  # std over seeds, ddof 0
@@ -299,32 +300,24 @@ def test_buffers_by_hand(run_cli, tiny_minigrid_runs, tmp_path):
     assert summary["files"] == [str(figure)] and figure.read_bytes()[:4] == b"\x89PNG"
 
     code, stdout, _ = run_cli("score-analysis", "--buffers", dr, sfl)
-    assert code == 0 and "0.500 ± 0.200" in stdout and "levels_success_mean" in stdout
-    assert "buffer_score_mean" in stdout and "sfl, 1 seed(s)" in stdout
+    assert code == 0 and "0.500 ± 0.200" in stdout and "probe_success_mean" in stdout
+    assert "probe_buffer_learnability_mean" in stdout and "sfl, 1 seed(s)" in stdout
 
 
-def test_buffer_columns_prefer_the_buffer_and_use_its_score_only_when_it_is_learnability():
-    levels = [f"levels_{q}" for q in analysis.QUANTITIES]
-    sfl_logs = levels + ["buffer_score_mean", "buffer_score_median", "buffer_success_mean", "buffer_success_median"]
-    plr_logs = sfl_logs + ["buffer_learnability_mean", "buffer_learnability_median"]
-    pick = lambda config, columns: list(analysis.buffer_columns(config, columns).values())
-    assert pick({"method": "plr", "plr": {"score": "maxmc"}}, plr_logs) == [
-        "buffer_learnability_mean", "buffer_learnability_median", "buffer_success_mean", "buffer_success_median"]
-    assert pick({"method": "perfect-regret", "sfl": {"score": "perfect_regret"}}, sfl_logs)[:2] == levels[:2]
-    assert pick({"method": "sfl", "sfl": {"score": "learnability"}}, sfl_logs)[:2] == [
-        "buffer_score_mean", "buffer_score_median"]
-    with pytest.raises(SflError, match="none of the columns buffer_success_median, levels_success_median"):
-        analysis.buffer_columns({"method": "dr"}, levels[:3])
+def test_buffer_columns_read_the_probe_only():
+    probe = [f"probe_{q}" for q in analysis.QUANTITIES]
+    buffer = [f"probe_buffer_{q}" for q in analysis.QUANTITIES]
+    old = [f"levels_{q}" for q in analysis.QUANTITIES] + ["buffer_score_mean", "buffer_success_mean"]
+    pick = lambda columns: list(analysis.buffer_columns({"method": "plr"}, columns).values())
+    assert pick(old + probe + buffer) == buffer and pick(old + probe) == probe
+    with pytest.raises(SflError, match="no probe columns"):
+        analysis.buffer_columns({"method": "plr"}, old + probe[:3])
 
 
 def test_buffers_on_the_tiny_runs_and_bad_input(run_cli, tiny_minigrid_runs, tmp_path):
-    # the tiny runs' 8-step rollouts complete no episode: every average is undefined, shown as null / —
-    code, stdout, err = run_cli("score-analysis", "--buffers", tiny_minigrid_runs["dr"], tiny_minigrid_runs["sfl"],
-                                "--json")
-    assert code == 0, err
-    rows = json.loads(stdout)["runs"]
-    assert [row["method"] for row in rows] == ["dr", "sfl"] and rows[0]["success_mean"]["per_seed"] == [None, None]
-    assert rows[1]["columns"]["success_mean"] == "buffer_success_mean"
+    # the tiny runs train with probe.every = 0: nothing to report, said in one line
+    code, stdout, err = run_cli("score-analysis", "--buffers", tiny_minigrid_runs["dr"], "--json")
+    assert code == 1 and stdout == "" and "no probe columns" in err and len(err.strip().splitlines()) == 1
     code, _, err = run_cli("score-analysis", "--buffers", tiny_minigrid_runs["dr"], "--levels", "x.parquet")
     assert code == 1 and "--levels does not apply to --buffers" in err
     (tmp_path / "config.json").write_text((tiny_minigrid_runs["dr"] / "config.json").read_text())

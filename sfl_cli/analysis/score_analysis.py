@@ -368,26 +368,16 @@ QUANTITIES = ("learnability_mean", "learnability_median", "success_mean", "succe
 
 
 def buffer_columns(config: dict, columns) -> dict[str, str]:
-    """The metrics column that measures each quantity. The curriculum's own buffer where it logs one
-    (`buffer_learnability_*`, or `buffer_score_*` when its score is learnability; `buffer_success_*`), else
-    the levels each update trained on (`levels_*`, logged by the trainer for every method)."""
-    from sfl_cli import config as configuration
-
-    try:
-        section, key = configuration.score_key(config["method"]).split(".")
-        learnability_score = config[section][key] == "learnability"
-    except SflError:  # a method without level scores (DR)
-        learnability_score = False
-    chosen = {}
-    for quantity in QUANTITIES:
-        kind, stat = quantity.split("_")
-        candidates = [f"buffer_{quantity}"] + ([f"buffer_score_{stat}"] if kind == "learnability" and
-                                               learnability_score else []) + [f"levels_{quantity}"]
-        found = [name for name in candidates if name in columns]
-        if not found:
-            raise SflError(f"the metrics have none of the columns {', '.join(candidates)}")
-        chosen[quantity] = found[0]
-    return chosen
+    """The metrics column that measures each quantity: the probe's, one measurement for every method
+    (`train.Trainer.probe`: the current policy, `probe.episodes` episodes per level to completion, keys
+    independent of training). A curriculum with a buffer: its buffer (`probe_buffer_*`, a uniform sample
+    of it when it is larger than `probe.levels`); DR: the fresh levels it trains on (`probe_*`)."""
+    for prefix in ("probe_buffer", "probe"):
+        chosen = {quantity: f"{prefix}_{quantity}" for quantity in QUANTITIES}
+        if all(column in columns for column in chosen.values()):
+            return chosen
+    raise SflError(f"the metrics have no probe columns (probe_buffer_*, probe_*): the run predates the probe or "
+                   f"trained with probe.every = 0; train it with probe.every > 0 (sfl train --set probe.every=N)")
 
 
 def _mean_std(values) -> dict:
@@ -399,8 +389,8 @@ def _mean_std(values) -> dict:
 
 
 def buffer_analysis(run_dir) -> tuple[dict, object]:
-    """One run's Table 7 row: each quantity's per-seed average over training (updates whose value is NaN,
-    e.g. no completed episode, are skipped), mean ± std (ddof 0) over seeds -> (row, curves: a DataFrame
+    """One run's Table 7 row: each quantity's per-seed average over training (over the probed updates; an
+    update without a value is skipped), mean ± std (ddof 0) over seeds -> (row, curves: a DataFrame
     per update with `env_steps` and each quantity's mean and `_std` over seeds)."""
     import pandas as pd
 

@@ -28,8 +28,10 @@ def score_analysis(
                                           "(with --buffers: one or more)."),
     buffers: bool = typer.Option(False, "--buffers", help="Buffer analysis (paper Table 7) of every RUN from its "
                                  "metrics: mean and median learnability and success of the levels its curriculum "
-                                 "trains on, averaged over training, mean ± std over seeds. Takes --out, --json and --plot; "
-                                 "the options of the level analysis are refused."),
+                                 "trains on, as the probe measured them for every method alike (the buffer, "
+                                 "probe_buffer_*; DR: its fresh levels, probe_*), averaged over the probed updates, "
+                                 "mean ± std over seeds. Takes --out, --json and --plot; the options of the level "
+                                 "analysis are refused."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Trained seed of RUN to analyse (default: its first)."),
     levels: Optional[Path] = typer.Option(None, "--levels", help="Score this level set instead of collecting one, "
                                           "e.g. the levels.parquet an earlier analysis wrote."),
@@ -122,7 +124,8 @@ def print_score_analysis(summary: dict) -> None:
 def print_buffer_analysis(summary: dict) -> None:
     from sfl_cli.analysis.score_analysis import QUANTITIES
 
-    table = Table(title="levels the curriculum trains on, averaged over training (mean ± std over seeds)",
+    table = Table(title="levels the curriculum trains on, measured by the probe (the same for every method), "
+                        "averaged over training (mean ± std over seeds)",
                   header_style="bold")
     table.add_column("")
     for row in summary["runs"]:
