@@ -151,8 +151,8 @@ def test_a_trials_return_runs_on_across_its_episodes():
 def test_presets_hold_the_published_xland_settings():
     paper = configuration.resolve("xland", "sfl")
     assert paper["ppo"] == {"num_envs": 8192, "num_steps": 4096, "chunk_steps": 32, "updates": 298, "epochs": 1,
-                            "minibatches": 16, "lr": 1e-3, "adam_eps": 1e-8, "anneal_lr": True, "clip_eps": 0.2,
-                            "gamma": 0.99, "gae_lambda": 0.95, "ent_coef": 0.01, "vf_coef": 0.5, "max_grad_norm": 0.5}
+                            "minibatches": 16, "lr": 1e-3, "adam_eps": 1e-8, "anneal_lr": True,
+                            "anneal_on": "optimizer_steps", "clip_eps": 0.2, "gamma": 0.99, "gae_lambda": 0.95, "ent_coef": 0.01, "vf_coef": 0.5, "max_grad_norm": 0.5}
     assert paper["network"] == {"embed_size": 16, "gru_size": 1024, "head_size": 256}
     assert (paper["sfl"]["num_levels"], paper["sfl"]["rollout_steps"], paper["sfl"]["refresh_every"],
             paper["sfl"]["buffer_size"], paper["sfl"]["buffer_fraction"]) == (40000, 5070, 1, 8192, 1.0)
