@@ -286,7 +286,7 @@ def validate(config: dict) -> None:
             raise SflError(f"sfl.num_levels ({sfl['num_levels']}) must be a multiple of sfl.score_batch ({sfl['score_batch']})")
         from sfl_cli.curricula import scores
 
-        scores.get(sfl["score"])  # validates the name
+        scores.validate_name(sfl["score"])
         if sfl["sample_order"] not in ("uniform", "ordered"):
             raise SflError(f"sfl.sample_order must be 'uniform' or 'ordered', got {sfl['sample_order']!r}")
     if "plr" in config:

@@ -172,10 +172,21 @@ def advance(env, params, policy, net_params, key, rollout: RolloutState, restart
     return rollout, record
 
 
-def collect(env, params, policy, net_params, key, rollout: RolloutState, num_steps: int, restart: str = REPLAY):
-    """`num_steps` steps of `policy` -> (final RolloutState, Trajectory)."""
-    one_step = lambda rollout, key: advance(env, params, policy, net_params, key, rollout, restart)
+def collect(env, params, policy, net_params, key, rollout: RolloutState, num_steps: int, restart: str = REPLAY,
+            keep=lambda record: record):
+    """`num_steps` steps of `policy` -> (final RolloutState, Trajectory of what `keep` keeps of each step's
+    record: e.g. `outcomes_only`, to roll long without storing observations)."""
+
+    def one_step(rollout, key):
+        rollout, record = advance(env, params, policy, net_params, key, rollout, restart)
+        return rollout, keep(record)
+
     return jax.lax.scan(one_step, rollout, jax.random.split(key, num_steps))
+
+
+def outcomes_only(record: Trajectory) -> Trajectory:
+    """What scoring a rollout reads (values, rewards, dones, masks, success): no observations or actions."""
+    return record.replace(obs=None, actions=None, log_probs=None, resets=None)
 
 
 def episode_outcomes(env, params, policy, net_params, key, levels, initial_hidden, num_agents: int,

@@ -251,6 +251,25 @@ class Trainer:
         return rollout.episode_outcomes(self.env, self.env_params, self.policy, params, key, levels,
                                         self.initial_hidden, self.num_agents, num_steps, max_episodes)
 
+    def rollout_stats(self, params, key, levels, num_steps: int, max_episodes: int) -> scores.EpisodeStats:
+        """`scores.EpisodeStats` of the current stochastic policy on each level: the rollout of `outcomes`
+        (same key, same episodes, so the same counts), its GAE with PPO's γ and λ (over the trial on meta-RL
+        envs, as training does), over the first `max_episodes` completed episodes of each level. Only what
+        the scores read of each step is kept, not the observations."""
+        settings = self.config["ppo"]
+        key_begin, key_run = jax.random.split(key)
+        start = rollout.begin(self.env, self.env_params, key_begin, levels, self.initial_hidden, self.num_agents)
+        final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_run, start, num_steps,
+                                            keep=rollout.outcomes_only)
+        # V after the last step, to bootstrap GAE (the action drawn with it is not used)
+        _, _, _, last_value = self.policy(params, final.hidden, final.obs, final.resets,
+                                          jax.random.fold_in(key_run, num_steps))
+        _, advantages, _ = agent_advantages(trajectory, final, last_value, settings["gamma"], settings["gae_lambda"],
+                                            trial_return=self.env.meta_rl)
+        counted = trajectory.dones & (jnp.cumsum(trajectory.dones, axis=0) <= max_episodes)
+        return scores.episode_stats(trajectory.values, advantages, trajectory.rewards, counted, trajectory.masks,
+                                    trajectory.success)
+
     def _refresh_one(self, state: SeedState):
         if self.curriculum.refresh_every is None:
             return state
@@ -259,19 +278,22 @@ class Trainer:
         params = state.train_state.params
         batch = min(settings["score_batch"], settings["num_levels"])
 
-        def evaluate(levels, key):
+        def evaluate(levels, key, regret=False):
             chunks = jax.tree.map(lambda x: x.reshape((-1, batch) + x.shape[1:]), levels)
             keys = jax.random.split(key, settings["num_levels"] // batch)
 
             def one(args):
                 chunk, chunk_key = args
                 chunk = constrain(chunk, self.env_sharding if batch % len(jax.devices()) == 0 else None)
+                if regret:
+                    return self.rollout_stats(params, chunk_key, chunk, settings["rollout_steps"],
+                                              settings["max_episodes"])
                 successes, completed, _ = self.outcomes(params, chunk_key, chunk, settings["rollout_steps"],
                                                         settings["max_episodes"])
-                return successes, completed
+                return scores.EpisodeStats(completed=completed, successes=successes)
 
-            successes, completed = jax.lax.map(one, (chunks, keys))
-            return successes.reshape(-1, successes.shape[-1]), completed.reshape(-1)
+            stats = jax.lax.map(one, (chunks, keys))
+            return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), stats)
 
         curriculum_state = self.curriculum.refresh(state.curriculum, key_refresh, evaluate)
         return state.replace(curriculum=curriculum_state, key=key)

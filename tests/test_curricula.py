@@ -67,11 +67,12 @@ def test_refresh_keeps_the_top_k_of_a_constructed_success_matrix(sfl_curriculum,
                      {**sfl_curriculum.config, "sfl": {**sfl_curriculum.settings, "score": score}})
     captured = {}
 
-    def evaluate(levels, key):
-        captured["levels"] = levels
-        return jnp.asarray(rates * 10)[:, None], jnp.full(10, 10)
+    def evaluate(levels, key, regret):
+        captured["levels"], captured["regret"] = levels, regret
+        return scores.EpisodeStats(completed=jnp.full(10, 10), successes=jnp.asarray(rates * 10)[:, None])
 
     state = curriculum.refresh(curriculum.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1), evaluate)
+    assert captured["regret"] is False  # the counts are all a success-rate score asks for
     np.testing.assert_allclose(state.success_rate, expected_rates, atol=1e-6)
     chosen = [int(round(r * 10)) for r in expected_rates]
     np.testing.assert_array_equal(state.levels.wall_map, np.asarray(captured["levels"].wall_map)[chosen])

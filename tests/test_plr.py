@@ -240,9 +240,9 @@ def test_perfect_regret_scores_one_minus_p_on_solvable_levels_only(fns, minigrid
     curriculum = PerfectRegret(env, params, config)
     captured = {}
 
-    def evaluate(levels, key):  # level i succeeds in (i mod 5) of 4 episodes: p = 0, .25, .5, .75, 1
+    def evaluate(levels, key, regret):  # level i succeeds in (i mod 5) of 4 episodes: p = 0, .25, .5, .75, 1
         captured["levels"] = levels
-        return (jnp.arange(64) % 5)[:, None], jnp.full(64, 4)
+        return scores.EpisodeStats(completed=jnp.full(64, 4), successes=(jnp.arange(64) % 5)[:, None])
 
     state = curriculum.refresh(None, jax.random.PRNGKey(1), evaluate)  # the buffer is replaced wholesale
     assert float(fns["solvable_batch"](captured["levels"], params).mean()) == 1.0

@@ -3,8 +3,9 @@ state pytree; the trainer never looks inside it.
 
 - `init(key)`: the initial state.
 - `refresh(state, key, evaluate)`: a periodic phase run every `refresh_every` updates (None: never),
-  outside the training step, with `evaluate(levels, key) -> (successes [N, A], completed [N])` rolling
-  out the *current* policy without gradients.
+  outside the training step, with `evaluate(levels, key, regret=False) -> scores.EpisodeStats` [N]
+  rolling out the *current* policy on each level without gradients: the counts (`completed`,
+  `successes`) only, or with `regret` also the values, advantages and returns the regret scores read.
 - `levels_for_update(state, key, num_envs) -> (levels, state)`: what the next update trains on.
 - `takes_gradient(state)`: whether this update applies its PPO step (Python True, or a traced bool:
   the robust methods learn only from replayed levels).

@@ -1,6 +1,6 @@
 """Perfect Regret, the oracle of SPEC §1: the SFL procedure with score 1 − p (`sfl.score` =
-perfect_regret by default) on solvable levels only, both the scored candidates and the fresh part of
-every training batch."""
+perfect_regret by default; any SFL score is accepted) on solvable levels only, both the scored
+candidates and the fresh part of every training batch."""
 
 from sfl_cli.curricula.sfl import SFL
 

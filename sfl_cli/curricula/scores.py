@@ -70,15 +70,16 @@ def level_scores(score_fn, successes, completed):
 @struct.dataclass
 class EpisodeStats:
     """Per env (and agent) over the *completed* episodes of a rollout: the mean of each episode's
-    time-average (over the agent's active steps). A trailing episode still running is not counted."""
+    time-average (over the agent's active steps). A trailing episode still running is not counted.
+    The counts alone (the rest None) are all a success-rate score needs."""
 
     completed: jax.Array  # [B] completed episodes
     successes: jax.Array  # [B, A] completed episodes in which the agent reached its goal
-    positive_advantage: jax.Array  # [B, A] mean over episodes of mean_t max(A_t, 0)
-    absolute_advantage: jax.Array  # [B, A] ... of mean_t |A_t|
-    value: jax.Array  # [B, A] ... of mean_t V(o_t)
-    mean_return: jax.Array  # [B, A] mean episodic return
-    max_return: jax.Array  # [B, A] highest episodic return (-inf without a completed episode)
+    positive_advantage: jax.Array = None  # [B, A] mean over episodes of mean_t max(A_t, 0)
+    absolute_advantage: jax.Array = None  # [B, A] ... of mean_t |A_t|
+    value: jax.Array = None  # [B, A] ... of mean_t V(o_t)
+    mean_return: jax.Array = None  # [B, A] mean episodic return
+    max_return: jax.Array = None  # [B, A] highest episodic return (-inf without a completed episode)
 
 
 def episode_stats(values, advantages, rewards, dones, masks, success) -> EpisodeStats:

@@ -2,8 +2,9 @@
 
 Every `refresh_every` updates: sample `num_levels` fresh random levels, roll the current stochastic
 policy on each for `rollout_steps` steps (auto-replay, at most `max_episodes` completed episodes
-counted), score each by the score function of its success rate, and replace the buffer with the top
-`buffer_size`. Each update trains on round(buffer_fraction·num_envs) buffer levels (uniformly with
+counted), score each by the score function of its success rate, or by a regret score (MaxMC, PVL, L1:
+the paper's "PVL as SFL's score" cross-over) from the rollout's values and advantages, and replace the
+buffer with the top `buffer_size`. Each update trains on round(buffer_fraction·num_envs) buffer levels (uniformly with
 replacement, or in decreasing order of score) and fresh random levels for the rest.
 """
 
@@ -20,7 +21,7 @@ from sfl_cli.curricula.base import Curriculum
 @struct.dataclass
 class SFLState:
     levels: object  # the buffer, [K]
-    scores: jax.Array  # [K], decreasing
+    scores: jax.Array  # [K], decreasing (a regret score: -inf on a level without a completed episode)
     success_rate: jax.Array  # [K], mean over agents
     cursor: jax.Array  # int32: next buffer slot in decreasing-order sampling
 
@@ -46,7 +47,9 @@ class SFL(Curriculum):
         super().__init__(env, env_params, config)
         self.settings = config["sfl"]
         self.refresh_every = self.settings["refresh_every"]
-        self.score_fn = scores.get(self.settings["score"])
+        self.score_name = self.settings["score"]
+        self.regret = self.score_name in scores.REGRET_SCORES
+        self.score_fn = None if self.regret else scores.get(self.score_name)
         self.scoring_env_steps = self.settings["num_levels"] * self.settings["rollout_steps"]
 
     def init(self, key):
@@ -57,8 +60,12 @@ class SFL(Curriculum):
     def refresh(self, state, key, evaluate):
         key_levels, key_eval = jax.random.split(key)
         candidates = self.sample_levels(key_levels, self.settings["num_levels"])
-        successes, completed = evaluate(candidates, key_eval)
-        values, rate = scores.level_scores(self.score_fn, successes, completed)
+        stats = evaluate(candidates, key_eval, self.regret)
+        if self.regret:  # MaxMC's R_max of a fresh level: the highest return of its own scoring rollout
+            values = scores.from_stats(self.score_name, stats, stats.max_return)
+            rate = stats.successes / jnp.maximum(stats.completed, 1)[:, None]
+        else:
+            values, rate = scores.level_scores(self.score_fn, stats.successes, stats.completed)
         top = select_top(values, self.settings["buffer_size"])
         return SFLState(levels=jax.tree.map(lambda x: x[top], candidates), scores=values[top],
                         success_rate=rate.mean(axis=-1)[top], cursor=jnp.int32(0))
@@ -74,7 +81,12 @@ class SFL(Curriculum):
         return mix(key_buffer, state.levels, fresh, from_buffer, order), state
 
     def diagnostics(self, state):
-        return {"buffer_score_mean": jnp.mean(state.scores), "buffer_score_median": jnp.median(state.scores),
+        if self.regret:  # over the levels with a score
+            score = jnp.where(jnp.isfinite(state.scores), state.scores, jnp.nan)
+            score_mean, score_median = jnp.nanmean(score), jnp.nanmedian(score)
+        else:
+            score_mean, score_median = jnp.mean(state.scores), jnp.median(state.scores)
+        return {"buffer_score_mean": score_mean, "buffer_score_median": score_median,
                 "buffer_success_mean": jnp.mean(state.success_rate),
                 "buffer_success_median": jnp.median(state.success_rate)}
 
