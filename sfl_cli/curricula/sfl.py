@@ -4,8 +4,8 @@ Every `refresh_every` updates: sample `num_levels` fresh random levels, roll the
 policy on each for `rollout_steps` steps (auto-replay, at most `max_episodes` completed episodes
 counted), score each by the score function of its success rate, or by a regret score (MaxMC, PVL, L1:
 the paper's "PVL as SFL's score" cross-over) from the rollout's values and advantages, and replace the
-buffer with the top `buffer_size`. Each update trains on round(buffer_fraction·num_envs) buffer levels (uniformly with
-replacement, or in decreasing order of score) and fresh random levels for the rest.
+buffer with the top `buffer_size`. Each update trains on round(buffer_fraction·num_envs) buffer levels
+(uniformly with replacement, or in decreasing order of score) and fresh random levels for the rest.
 """
 
 from __future__ import annotations
