@@ -76,6 +76,19 @@ def constrain(levels, sharding):
     return levels if sharding is None else jax.lax.with_sharding_constraint(levels, sharding)
 
 
+def _may_withhold(curriculum) -> bool:
+    """Whether `curriculum.takes_gradient` is a traced choice (the robust methods) rather than always True."""
+    static = []
+
+    def check(key):
+        taken = curriculum.takes_gradient(curriculum.init(key))
+        static.append(taken is True)
+        return jnp.asarray(taken)
+
+    jax.eval_shape(check, jax.random.PRNGKey(0))
+    return not static[0]
+
+
 def agent_advantages(trajectory: rollout.Trajectory, final: rollout.RolloutState, last_value, gamma, lam,
                      trial_return: bool = False):
     """GAE per agent of a rollout, bootstrapped from `last_value` (V after the last step) ->
@@ -117,7 +130,8 @@ class Trainer:
                                      settings["minibatches"],
                                      [(start * self.chunks, total * self.chunks) for start, total in schedule_plans(config)])
         self._init_seed = jax.jit(self._init_one)
-        self.update = jax.jit(jax.vmap(self._update_one))
+        self.withholds = _may_withhold(self.curriculum)
+        self.update = jax.jit(self._update_all)
         self.refresh = jax.jit(jax.vmap(self._refresh_one))
         self.probe = jax.jit(jax.vmap(self._probe_one, in_axes=(0, 0, None)))
         self.test_set = load_test_set(self.env.name)
@@ -146,43 +160,72 @@ class Trainer:
         train_state = train_state.replace(step=jnp.int32(0))
         return SeedState(train_state=train_state, curriculum=self.curriculum.init(key_curriculum), key=key)
 
-    def _update_one(self, state: SeedState):
+    def _update_all(self, states: SeedState):
+        """One update of every seed. A robust curriculum's withheld PPO step is not computed at all when no
+        seed takes it (a `cond` outside the seed vmap: with one seed, every withheld update skips it)."""
+        if self.chunks > 1:
+            return jax.vmap(self._update_meta_one)(states)
+        begun = jax.vmap(self._begin_one)(states)
+        collected = jax.vmap(self._collect_chunk)(states.train_state, begun["start"], begun["keys"])
+        step = jax.vmap(self._ppo_step)
+        arguments = (states.train_state, begun["start"].hidden, collected["batch"], begun["key_ppo"], begun["gradient"])
+        if self.withholds:
+            shapes = jax.eval_shape(step, *arguments)[1]
+            skipped = lambda: (states.train_state, jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes))
+            train_state, losses = jax.lax.cond(jnp.any(begun["gradient"]), lambda: step(*arguments), skipped)
+        else:
+            train_state, losses = step(*arguments)
+        return jax.vmap(self._finish_one)(states, begun, train_state, collected["trajectory"],
+                                          collected["advantages"], losses)
+
+    def _begin_one(self, state: SeedState) -> dict:
+        """A seed's levels for the update, the rollout's start, and whether the curriculum takes the step."""
         num_envs, agents = self.config["ppo"]["num_envs"], self.num_agents
         key, key_levels, key_begin, key_collect, key_value, key_ppo = jax.random.split(state.key, 6)
         levels, curriculum_state = self.curriculum.levels_for_update(state.curriculum, key_levels, num_envs)
         levels = constrain(levels, self.env_sharding)
         start = rollout.begin(self.env, self.env_params, key_begin, levels, self.initial_hidden, agents)
-        gradient = self.curriculum.takes_gradient(curriculum_state)
-        if self.chunks == 1:
-            train_state, _, trajectory, advantages, losses = self._train_chunk(
-                state.train_state, start, (key_collect, key_value, key_ppo), gradient)
-        else:
-            # One meta-rollout in chunks. What the metrics and the curriculum read of each chunk is kept
-            # (concatenated along time: the statistics are those of the whole meta-rollout, with advantages
-            # bootstrapped at the end of each chunk, as PPO saw them); observations and actions are not.
-            def chunk(carry, keys):
-                train_state, chunk_start = carry
-                train_state, final, trajectory, advantages, losses = self._train_chunk(train_state, chunk_start, keys,
-                                                                                       gradient)
-                kept = trajectory.replace(obs=None, actions=None, log_probs=None, resets=None)
-                return (train_state, final), (kept, advantages, losses)
+        gradient = jnp.asarray(self.curriculum.takes_gradient(curriculum_state), bool)
+        return {"key": key, "keys": (key_collect, key_value), "key_ppo": key_ppo, "levels": levels,
+                "curriculum": curriculum_state, "start": start, "gradient": gradient}
 
-            keys = jax.tree.map(lambda k: jax.random.split(k, self.chunks), (key_collect, key_value, key_ppo))
-            (train_state, _), (trajectory, advantages, losses) = jax.lax.scan(chunk, (state.train_state, start), keys)
-            trajectory, advantages = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (trajectory, advantages))
-            losses = jax.tree.map(jnp.mean, losses)
+    def _finish_one(self, state: SeedState, begun: dict, train_state, trajectory, advantages, losses):
+        curriculum_state, levels = begun["curriculum"], begun["levels"]
         if self.curriculum.observes_rollout:
-            stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones, trajectory.masks, trajectory.success)
+            stats = scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones,
+                                         trajectory.masks, trajectory.success)
             curriculum_state = self.curriculum.observe(curriculum_state, levels, stats)
+        losses = jax.tree.map(lambda loss: jnp.where(begun["gradient"], loss, jnp.nan), losses)  # none: no step
         metrics = {**losses, **self._rollout_metrics(trajectory, levels), **self.curriculum.diagnostics(curriculum_state)}
-        return SeedState(train_state=train_state, curriculum=curriculum_state, key=key), metrics
+        return SeedState(train_state=train_state, curriculum=curriculum_state, key=begun["key"]), metrics
 
-    def _train_chunk(self, train_state: TrainState, start: rollout.RolloutState, keys, gradient):
-        """Roll the current policy `chunk_steps` steps on from `start`, then PPO on those steps from the
-        hidden state at `start` (kept unchanged where the curriculum withholds the gradient) ->
-        (train_state, final RolloutState, trajectory, advantages [T, B, A], losses)."""
+    def _update_meta_one(self, state: SeedState):
+        """A meta-update (`ppo.chunk_steps`): one meta-rollout in chunks, PPO on each. What the metrics and the
+        curriculum read of each chunk is kept (concatenated along time: the statistics are those of the whole
+        meta-rollout, with advantages bootstrapped at the end of each chunk, as PPO saw them); observations and
+        actions are not."""
+        begun = self._begin_one(state)
+
+        def chunk(carry, keys):
+            train_state, chunk_start = carry
+            key_collect, key_value, key_ppo = keys
+            collected = self._collect_chunk(train_state, chunk_start, (key_collect, key_value))
+            train_state, losses = self._ppo_step(train_state, chunk_start.hidden, collected["batch"], key_ppo,
+                                                 begun["gradient"])
+            kept = collected["trajectory"].replace(obs=None, actions=None, log_probs=None, resets=None)
+            return (train_state, collected["final"]), (kept, collected["advantages"], losses)
+
+        keys = jax.tree.map(lambda k: jax.random.split(k, self.chunks), (*begun["keys"], begun["key_ppo"]))
+        (train_state, _), (trajectory, advantages, losses) = jax.lax.scan(chunk, (state.train_state, begun["start"]),
+                                                                          keys)
+        trajectory, advantages = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (trajectory, advantages))
+        return self._finish_one(state, begun, train_state, trajectory, advantages, jax.tree.map(jnp.mean, losses))
+
+    def _collect_chunk(self, train_state: TrainState, start: rollout.RolloutState, keys) -> dict:
+        """Roll the current policy `chunk_steps` steps on from `start` -> {final RolloutState, trajectory,
+        advantages [T, B, A], batch: PPO's (transitions, advantages, targets) over actors}."""
         settings = self.config["ppo"]
-        key_collect, key_value, key_ppo = keys
+        key_collect, key_value = keys
         num_steps, num_envs, agents = self.chunk_steps, settings["num_envs"], self.num_agents
         params = train_state.params
         final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_collect, start, num_steps)
@@ -198,15 +241,23 @@ class Trainer:
             reward=actors(trajectory.rewards), done=actors(agent_done),
             reset=jnp.repeat(trajectory.resets, agents, axis=1), mask=actors(trajectory.masks).astype(jnp.float32),
         )
-        updated, losses = ppo.update(key_ppo, train_state, start.hidden, transitions, actors(advantages),
-                                     actors(targets), settings["epochs"], settings["minibatches"],
-                                     settings["clip_eps"], settings["vf_coef"], settings["ent_coef"])
-        if gradient is not True:  # a traced choice per seed (robust methods): keep the old state where False
+        return {"final": final, "trajectory": trajectory, "advantages": advantages,
+                "batch": (transitions, actors(advantages), actors(targets))}
+
+    def _ppo_step(self, train_state: TrainState, hidden, batch, key, gradient):
+        """PPO on a collected chunk from the hidden state at its start; the old state is kept where the
+        curriculum withholds the step -> (train_state, losses)."""
+        settings = self.config["ppo"]
+        transitions, advantages, targets = batch
+        updated, losses = ppo.update(key, train_state, hidden, transitions, advantages, targets, settings["epochs"],
+                                     settings["minibatches"], settings["clip_eps"], settings["vf_coef"],
+                                     settings["ent_coef"])
+        if self.withholds:  # a traced choice per seed (robust methods): keep the old state where False
             restored = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), updated, train_state)
             if self.anneal_on == "gradient_steps":  # ... but the anneal goes on (see config.PPO)
                 restored = restored.replace(opt_state=ppo.keep_schedule_count(restored.opt_state, updated.opt_state))
             updated = restored
-        return updated, final, trajectory, advantages, losses
+        return updated, losses
 
     def _rollout_metrics(self, trajectory: rollout.Trajectory, levels):
         """Returns and success of the episodes completed in the training rollout, and what the levels

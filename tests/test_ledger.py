@@ -30,7 +30,7 @@ def test_ledger_arithmetic_by_method(tiny_minigrid_runs):
             assert [row["eval_env_steps"] for row in mine] == [0] * 4
             assert all(row["total_env_steps"] == row["train_env_steps"] + row["scoring_env_steps"] for row in mine)
             walls = [row["wall_seconds"] for row in mine]
-            assert walls == sorted(walls) and mine[-1]["compile_seconds"] > 0
+            assert walls == sorted(walls) and mine[-1]["compile_seconds"] >= 0  # 0: compiled by an earlier test
         status = runs.read_json(tiny_minigrid_runs[method] / runs.STATUS)
         assert status["total_env_steps"] == rows[-1]["total_env_steps"]
         assert status["wall_seconds"] == pytest.approx(rows[-1]["wall_seconds"], abs=1.0)

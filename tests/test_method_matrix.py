@@ -21,7 +21,8 @@ def test_every_method_trains_and_saves_its_scored_buffer(tmp_path, env, method):
     assert status["state"] == "finished"
     metrics = runs.read_metrics(tmp_path)
     assert [row["update"] for row in metrics] == [0, 1, 2, 3]
-    assert all(np.isfinite(row["loss"]) for row in metrics)
+    robust = method.startswith("robust-")  # a withheld step (not a replay) is not computed and logs no losses
+    assert all(np.isfinite(row["loss"]) == (not robust or row["replay_fraction"] == 1) for row in metrics)
     buffer = levelsets.read(tmp_path / "buffer-seed-0.parquet", expected_env=env)
     assert len(buffer) > 0 and np.all(np.isfinite(buffer.column("score")))
     if method == "perfect-regret":

@@ -54,7 +54,8 @@ def test_cli_trains_and_saves_the_scored_buffer(cli_run):
     assert saved["plr"]["score"] == CLI_SCORE and saved["plr"]["capacity"] == 4 and saved["accel"]["num_edits"] == 20
     metrics = runs.read_metrics(cli_run)
     assert [row["update"] for row in metrics] == [0, 1, 2, 3]
-    assert all(np.isfinite(row["loss"]) and np.isfinite(row["mean_return"]) for row in metrics)
+    assert all(np.isfinite(row["mean_return"]) for row in metrics)
+    assert all(np.isfinite(row["loss"]) == (row["replay_fraction"] == 1) for row in metrics)  # robust: replay only
     buffer = levelsets.read(cli_run / "buffer-seed-0.parquet", expected_env="jaxnav-multi")
     assert {"score", "max_return", "success_rate", "timestamp"} <= set(buffer.table.column_names)
     assert len(buffer) == 4 and np.all(np.isfinite(buffer.column("score")))  # the first update fills the 4 slots
@@ -80,6 +81,9 @@ def test_robust_accel_steps_only_on_replay_updates(cli_run):
         kind = "replay" if metrics["replay_fraction"][0] else "mutate" if metrics["mutation_fraction"][0] else "new"
         kinds.append(kind)
         assert changed == (kind == "replay"), kinds
+        # a withheld step is not computed (one seed: the cond skips it) and logs no losses
+        assert np.isfinite(metrics["loss"][0]) == (kind == "replay") and np.isnan(metrics["grad_norm"][0]) == (
+            kind != "replay")
     assert {"new", "replay", "mutate"} <= set(kinds), kinds
 
 
