@@ -181,3 +181,117 @@ def test_update_sets_scores_and_extras_last_one_wins():
     np.testing.assert_allclose(stored.scores, [6.0, 7.0, 1.0, NEG])
     np.testing.assert_allclose(stored.extras["max_return"], [2.0, 3.0, 0, 0])
     assert int(stored.episode_count) == 0
+
+
+# --- the O(C) draws and inserts against today's semantics, recomputed from scratch (a sort) each time --
+
+def reference_replay_weights(settings, stored):
+    """P of SPEC §2 straight from its definition: sort the filled slots' scores (ties: lower slot first)."""
+    capacity = settings.capacity
+    mask = jnp.arange(capacity) < stored.size
+    order = jnp.argsort(-jnp.where(mask, stored.scores, -jnp.inf), stable=True)
+    ranks = jnp.empty_like(order).at[order].set(jnp.arange(capacity) + 1)
+    if settings.prioritization == "rank":
+        weights = jnp.where(mask, (1.0 / ranks) ** (1.0 / settings.temperature), 0.0)
+    else:
+        top = jnp.zeros(capacity, bool).at[order].set(jnp.arange(capacity) < jnp.minimum(stored.size, settings.topk_k))
+        logits = jnp.where(top, stored.scores, -jnp.inf)
+        best = jnp.max(logits)
+        weights = jnp.where(top, jnp.exp(logits - jnp.where(jnp.isfinite(best), best, 0.0)), 0.0)
+        weights = jnp.where(jnp.sum(weights) > 0, weights, top.astype(jnp.float32))
+    total = jnp.sum(weights)
+    score_probs = jnp.where(total > 0, weights / jnp.where(total > 0, total, 1.0), 0.0)
+    staleness = jnp.where(mask, stored.episode_count - stored.timestamps, 0).astype(jnp.float32)
+    total = jnp.sum(staleness)
+    staleness_probs = jnp.where(total > 0, staleness / jnp.where(total > 0, total, 1.0), mask / jnp.maximum(stored.size, 1))
+    coeff = settings.staleness_coeff
+    return (1 - coeff) * score_probs + coeff * staleness_probs
+
+
+def reference_sample(settings, stored, key, count):
+    def draw(stored, key):
+        slot = jax.random.choice(key, settings.capacity, p=reference_replay_weights(settings, stored))
+        count = stored.episode_count + 1
+        return stored.replace(timestamps=stored.timestamps.at[slot].set(count), episode_count=count), slot
+
+    return jax.lax.scan(draw, stored, jax.random.split(key, count))
+
+
+def reference_insert_batch(settings, stored, levels, level_scores, extras):
+    select = lambda pred, a, b: jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+    write = lambda tree, slot, value: jax.tree.map(lambda x, y: x.at[slot].set(y), tree, value)
+
+    def insert_one(stored, item):
+        level, score, extra = item
+        count = stored.episode_count + 1
+        slot = jnp.where(stored.size < settings.capacity, stored.size,
+                         jnp.argmin(reference_replay_weights(settings, stored)))
+        better = score > stored.scores[slot]
+        written = stored.replace(levels=write(stored.levels, slot, level), scores=stored.scores.at[slot].set(score),
+                                 timestamps=stored.timestamps.at[slot].set(count), extras=write(stored.extras, slot, extra),
+                                 size=jnp.minimum(stored.size + 1, settings.capacity))
+        result, result_slot = select(better, written, stored).replace(episode_count=count), jnp.where(better, slot, -1)
+        if settings.duplicate_check:
+            match = jnp.all(stored.levels["id"] == level["id"], axis=-1) & (jnp.arange(settings.capacity) < stored.size)
+            existing = jnp.where(jnp.any(match), jnp.argmax(match), -1)
+            updated = stored.replace(scores=stored.scores.at[existing].set(score),
+                                     timestamps=stored.timestamps.at[existing].set(count),
+                                     extras=write(stored.extras, existing, extra), episode_count=count)
+            result, result_slot = select(existing >= 0, updated, result), jnp.where(existing >= 0, existing, result_slot)
+        return result, result_slot
+
+    return jax.lax.scan(insert_one, stored, (levels, level_scores, extras))
+
+
+def random_buffers(rng, capacity, count):
+    """`count` buffers of random fill (empty, partial, full), scores from a few values (ties), -inf,
+    NaN and -0.0 among them, random timestamps, and levels from a small set (duplicates)."""
+    values = np.array([NEG, -0.0, 0.0, 0.25, 0.5, 0.5, 1.0, 2.0, np.nan], np.float32)
+    sizes = rng.choice([0, 1, capacity // 2, capacity - 1, capacity, capacity], count)
+    filled_slots = np.arange(capacity)[None] < sizes[:, None]
+    scores = np.where(filled_slots, rng.choice(values, (count, capacity)), NEG).astype(np.float32)
+    scores = np.where(filled_slots & (rng.random((count, capacity)) < 0.5), rng.normal(size=(count, capacity)), scores)
+    episode_count = rng.integers(0, 500, count)
+    timestamps = np.where(filled_slots, rng.integers(0, 500, (count, capacity)) % (episode_count[:, None] + 1), 0)
+    ids = np.where(filled_slots[..., None], rng.integers(0, 3, (count, capacity, 2)), 0)
+    return buffer.LevelBuffer(levels={"id": jnp.asarray(ids, jnp.int32)}, scores=jnp.asarray(scores, jnp.float32),
+                              timestamps=jnp.asarray(timestamps, jnp.int32),
+                              extras={"max_return": jnp.asarray(rng.normal(size=(count, capacity)), jnp.float32)},
+                              size=jnp.asarray(sizes, jnp.int32), episode_count=jnp.asarray(episode_count, jnp.int32))
+
+
+def assert_bitwise_equal(ours, reference):
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(reference), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("config", [
+    settings(capacity=24, staleness_coeff=0.3),
+    settings(capacity=24, staleness_coeff=0.0, temperature=0.5),
+    settings(capacity=24, staleness_coeff=0.5, prioritization="topk", topk_k=3, duplicate_check=True),
+    settings(capacity=24, staleness_coeff=1.0, prioritization="topk", topk_k=1),
+], ids=["rank", "rank-t0.5-no-staleness", "topk3-duplicates", "topk1-staleness-only"])
+def test_draws_and_inserts_match_recomputing_everything_bit_for_bit(config):
+    rng = np.random.default_rng(config.topk_k + int(10 * config.staleness_coeff))
+    count, draws, inserts = 32, 40, 40
+    stored = random_buffers(rng, config.capacity, count)
+    keys = jax.random.split(jax.random.PRNGKey(config.topk_k), count)
+    levels = {"id": jnp.asarray(rng.integers(0, 3, (count, inserts, 2)), jnp.int32)}
+    new_scores = np.where(rng.random((count, inserts)) < 0.5, rng.normal(size=(count, inserts)),
+                          rng.choice(np.array([NEG, -0.0, 0.5, 1.0, 2.0, np.nan]), (count, inserts)))
+    new_scores = jnp.asarray(new_scores, jnp.float32)
+    extras = {"max_return": jnp.asarray(rng.normal(size=(count, inserts)), jnp.float32)}
+
+    def run(sample_fn, insert_fn):
+        def one(stored, key, levels, new_scores, extras):
+            drawn, slots = sample_fn(config, stored, key, draws)
+            inserted, written = insert_fn(config, drawn, levels, new_scores, extras)
+            return drawn, slots, inserted, written
+        return jax.jit(jax.vmap(one))(stored, keys, levels, new_scores, extras)
+
+    ours = run(buffer.sample, buffer.insert_batch)
+    reference = run(reference_sample, reference_insert_batch)
+    assert_bitwise_equal(ours, reference)
+    written = np.asarray(ours[3])
+    assert (written >= 0).any() and (written == -1).any()  # both outcomes occur

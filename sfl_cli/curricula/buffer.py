@@ -47,10 +47,6 @@ def _repeat(tree, capacity: int):
     return jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[None], capacity, axis=0), tree)
 
 
-def _select(pred, on_true, on_false):
-    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
-
-
 def _write(tree, slot, value):
     return jax.tree.map(lambda x, y: x.at[slot].set(y), tree, value)
 
@@ -67,18 +63,48 @@ def filled(buffer: LevelBuffer):
     return jnp.arange(buffer.scores.shape[0]) < buffer.size
 
 
-def score_weights(settings: BufferSettings, buffer: LevelBuffer):
-    """[C] score-based replay distribution over the filled slots (zeros on an empty buffer).
+def _ranked_scores(buffer: LevelBuffer):
+    return jnp.where(filled(buffer), buffer.scores, -jnp.inf)
 
-    Ties in score rank the lower slot first."""
+
+def score_ranks(buffer: LevelBuffer):
+    """[C] int32: each slot's 1-based rank by score, best first, over every slot (empty ones score -inf);
+    ties rank the lower slot first. Sorts (argsort orders NaN after -inf)."""
+    capacity = buffer.scores.shape[0]
+    order = jnp.argsort(-_ranked_scores(buffer), stable=True)
+    return jnp.empty_like(order).at[order].set(jnp.arange(capacity, dtype=order.dtype) + 1)
+
+
+def _ahead(scores, slots, score, slot):
+    """Whether each of `slots` (scoring `scores`) ranks ahead of `slot` scoring `score`: the sort's order
+    (higher first, NaN last, -0.0 ties 0.0, then the lower slot)."""
+    higher = (scores > score) | (~jnp.isnan(scores) & jnp.isnan(score))
+    tie = (scores == score) | (jnp.isnan(scores) & jnp.isnan(score))
+    return higher | (tie & (slots < slot))
+
+
+def _rerank(ranks, before: LevelBuffer, after: LevelBuffer, slot):
+    """`score_ranks(after)` from `ranks` = `score_ranks(before)` when only `slot`'s score (or filled state)
+    differs between them, in O(C): the slots it passes move down one, those that pass it move up one."""
+    ranked = _ranked_scores(after)
+    slots = jnp.arange(ranked.shape[0])
+    old, new = _ranked_scores(before)[slot], ranked[slot]
+    others = slots != slot
+    ahead_of_old = _ahead(ranked, slots, old, slot) & others
+    ahead_of_new = _ahead(ranked, slots, new, slot) & others
+    moved = ranks + ahead_of_old.astype(ranks.dtype) - ahead_of_new.astype(ranks.dtype)
+    return moved.at[slot].set(1 + jnp.sum(ahead_of_new, dtype=ranks.dtype))
+
+
+def score_weights(settings: BufferSettings, buffer: LevelBuffer, ranks=None):
+    """[C] score-based replay distribution over the filled slots (zeros on an empty buffer), from
+    `ranks` (`score_ranks(buffer)`, computed here if not given). Ties in score rank the lower slot first."""
     mask = filled(buffer)
-    capacity = settings.capacity
-    order = jnp.argsort(-jnp.where(mask, buffer.scores, -jnp.inf), stable=True)
+    ranks = score_ranks(buffer) if ranks is None else ranks
     if settings.prioritization == "rank":
-        ranks = jnp.empty_like(order).at[order].set(jnp.arange(capacity) + 1)
         weights = jnp.where(mask, (1.0 / ranks) ** (1.0 / settings.temperature), 0.0)
     else:
-        top = jnp.zeros(capacity, bool).at[order].set(jnp.arange(capacity) < jnp.minimum(buffer.size, settings.topk_k))
+        top = ranks <= jnp.minimum(buffer.size, settings.topk_k)
         logits = jnp.where(top, buffer.scores, -jnp.inf)
         best = jnp.max(logits)
         weights = jnp.where(top, jnp.exp(logits - jnp.where(jnp.isfinite(best), best, 0.0)), 0.0)
@@ -96,10 +122,12 @@ def staleness_weights(settings: BufferSettings, buffer: LevelBuffer):
     return jnp.where(total > 0, staleness / jnp.where(total > 0, total, 1.0), uniform)
 
 
-def replay_weights(settings: BufferSettings, buffer: LevelBuffer):
-    """P = (1 - staleness_coeff)·P_score + staleness_coeff·P_staleness."""
+def replay_weights(settings: BufferSettings, buffer: LevelBuffer, score_probs=None):
+    """P = (1 - staleness_coeff)·P_score + staleness_coeff·P_staleness; `score_probs` is P_score
+    (`score_weights(settings, buffer)`, computed here if not given)."""
     coeff = settings.staleness_coeff
-    return (1 - coeff) * score_weights(settings, buffer) + coeff * staleness_weights(settings, buffer)
+    score_probs = score_weights(settings, buffer) if score_probs is None else score_probs
+    return (1 - coeff) * score_probs + coeff * staleness_weights(settings, buffer)
 
 
 def replay_decision(settings: BufferSettings, buffer: LevelBuffer, key):
@@ -110,10 +138,12 @@ def replay_decision(settings: BufferSettings, buffer: LevelBuffer, key):
 
 def sample(settings: BufferSettings, buffer: LevelBuffer, key, count: int):
     """`count` draws with replacement, one at a time: before each draw the weights are recomputed, and
-    each draw increments episode_count and stamps the drawn slot -> (buffer, slots [count])."""
+    each draw increments episode_count and stamps the drawn slot -> (buffer, slots [count]). Draws
+    change no score, so P_score is computed once and each draw costs O(C)."""
+    score_probs = score_weights(settings, buffer)
 
     def draw(buffer, key):
-        slot = jax.random.choice(key, settings.capacity, p=replay_weights(settings, buffer))
+        slot = jax.random.choice(key, settings.capacity, p=replay_weights(settings, buffer, score_probs))
         count = buffer.episode_count + 1
         return buffer.replace(timestamps=buffer.timestamps.at[slot].set(count), episode_count=count), slot
 
@@ -134,28 +164,56 @@ def insert(settings: BufferSettings, buffer: LevelBuffer, level, score, extras: 
     slot of lowest replay probability, and is written only if `score` is strictly greater than that
     slot's. Every attempt increments episode_count. With duplicate_check, a level already in the
     buffer updates its slot (score, extras, timestamp) instead."""
+    buffer, _, slot = _insert_ranked(settings, buffer, score_ranks(buffer), level, score, extras)
+    return buffer, slot
+
+
+def _argmin(x):
+    """jnp.argmin of a vector (the first minimum; a NaN counts as the minimum) as two plain reductions,
+    which XLA's CPU backend runs ~10x faster than argmin's (value, index) reduction."""
+    low = jnp.min(x)
+    at_low = (x == low) | (jnp.isnan(x) & jnp.isnan(low))
+    return jnp.min(jnp.where(at_low, jnp.arange(x.shape[0]), x.shape[0]))
+
+
+def _put(tree, slot, value, write):
+    """tree[slot] = value where `write`, else unchanged (one slot is touched either way)."""
+    return jax.tree.map(lambda x, y: x.at[slot].set(jnp.where(write, y, x[slot])), tree, value)
+
+
+def _insert_ranked(settings: BufferSettings, buffer: LevelBuffer, ranks, level, score, extras: dict):
+    """`insert` given `ranks` = `score_ranks(buffer)` -> (buffer, its ranks, slot written or -1), in O(C)."""
     count = buffer.episode_count + 1
-    slot = jnp.where(buffer.size < settings.capacity, buffer.size, jnp.argmin(replay_weights(settings, buffer)))
-    better = score > buffer.scores[slot]
-    written = buffer.replace(levels=_write(buffer.levels, slot, level), scores=buffer.scores.at[slot].set(score),
-                             timestamps=buffer.timestamps.at[slot].set(count),
-                             extras=_write(buffer.extras, slot, extras),
-                             size=jnp.minimum(buffer.size + 1, settings.capacity))
-    result = _select(better, written, buffer).replace(episode_count=count)
-    result_slot = jnp.where(better, slot, -1)
+    full = buffer.size >= settings.capacity
+    lowest = _argmin(replay_weights(settings, buffer, score_weights(settings, buffer, ranks)))
+    slot = jnp.where(full, lowest, buffer.size)
+    new_level = score > buffer.scores[slot]
+    updates = jnp.bool_(False)
     if settings.duplicate_check:
         existing = find(buffer, level)
-        updated = buffer.replace(scores=buffer.scores.at[existing].set(score),
-                                 timestamps=buffer.timestamps.at[existing].set(count),
-                                 extras=_write(buffer.extras, existing, extras), episode_count=count)
-        result = _select(existing >= 0, updated, result)
-        result_slot = jnp.where(existing >= 0, existing, result_slot)
-    return result, result_slot
+        updates = existing >= 0
+        slot = jnp.where(updates, existing, slot)
+        new_level = new_level & ~updates
+    written = new_level | updates
+    result = buffer.replace(levels=_put(buffer.levels, slot, level, new_level),
+                            scores=_put(buffer.scores, slot, score, written),
+                            timestamps=_put(buffer.timestamps, slot, count, written),
+                            extras=_put(buffer.extras, slot, extras, written),
+                            size=jnp.where(new_level, jnp.minimum(buffer.size + 1, settings.capacity), buffer.size),
+                            episode_count=count)
+    return result, _rerank(ranks, buffer, result, slot), jnp.where(written, slot, -1)
 
 
 def insert_batch(settings: BufferSettings, buffer: LevelBuffer, levels, scores, extras: dict):
-    """Insert attempts one level at a time, in order -> (buffer, slots [N], -1 where not written)."""
-    return jax.lax.scan(lambda buffer, item: insert(settings, buffer, *item), buffer, (levels, scores, extras))
+    """Insert attempts one level at a time, in order -> (buffer, slots [N], -1 where not written). The
+    score ranks are sorted once and then kept up to date in O(C) per attempt."""
+
+    def one(carry, item):
+        buffer, ranks, slot = _insert_ranked(settings, *carry, *item)
+        return (buffer, ranks), slot
+
+    (buffer, _), slots = jax.lax.scan(one, (buffer, score_ranks(buffer)), (levels, scores, extras))
+    return buffer, slots
 
 
 def update(buffer: LevelBuffer, slots, scores, extras: dict) -> LevelBuffer:
