@@ -6,6 +6,7 @@ import operator
 import jax
 import jax.numpy as jnp
 import numpy as np
+import flax.linen as nn
 import optax
 import pytest
 from flax.training.train_state import TrainState
@@ -22,6 +23,7 @@ from sfl_cli.agents import (
     make_optimizer,
     update,
 )
+from sfl_cli.agents.networks import GRU, LSTM
 from sfl_cli.envs.minigrid.dynamics import Observation
 from sfl_cli.errors import SflError
 
@@ -225,6 +227,67 @@ def test_sequence_equals_step_by_step(env_name):
     np.testing.assert_allclose(np.stack(values), value_seq, rtol=1e-5, atol=1e-6)
     for a, b in zip(jax.tree.leaves(hidden), jax.tree.leaves(hidden_seq)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+class _FlaxCellOverTime(nn.Module):
+    """The recurrent layer as it was: flax's cell stepped by `nn.scan`, the carry zeroed where `resets`."""
+
+    cell: type
+    features: int
+
+    @nn.compact
+    def __call__(self, carry, inputs, resets):
+        def step(cell, carry, x):
+            inputs_t, resets_t = x
+            carry = jax.tree.map(lambda c: jnp.where(resets_t[..., None], 0.0, c), carry)
+            return cell(carry, inputs_t)
+
+        scan = nn.scan(step, variable_broadcast="params", split_rngs={"params": False}, in_axes=0, out_axes=0)
+        return scan(self.cell(self.features, name="cell"), carry, (inputs, resets))
+
+
+class _Ours(nn.Module):
+    layer: type
+    features: int
+
+    @nn.compact
+    def __call__(self, carry, inputs, resets):
+        return self.layer(self.features, name="cell")(carry, inputs, resets)
+
+
+@pytest.mark.parametrize("layer,cell", [(LSTM, nn.OptimizedLSTMCell), (GRU, nn.GRUCell)], ids=["lstm", "gru"])
+def test_recurrent_layers_equal_flax_cells_stepped_in_a_scan_forward_and_backward(layer, cell):
+    steps, batch, inputs_size, features = 7, 3, 5, 6
+    keys = jax.random.split(jax.random.PRNGKey(11), 4)
+    inputs = jax.random.normal(keys[0], (steps, batch, inputs_size))
+    resets = jax.random.bernoulli(keys[1], 0.3, (steps, batch)).at[0, 0].set(True).at[3].set(True)
+    carry = jax.random.normal(keys[2], (batch, features))
+    carry = (carry, -carry) if layer is LSTM else carry
+    reference = _FlaxCellOverTime(cell, features)
+    params = reference.init(keys[3], carry, inputs, resets)
+    # the same parameter tree, initialised to the same values: checkpoints load and runs start alike
+    ours_params = _Ours(layer, features).init(keys[3], carry, inputs, resets)
+    assert jax.tree.structure(ours_params) == jax.tree.structure(params)
+    for a, b in zip(jax.tree.leaves(ours_params), jax.tree.leaves(params)):
+        np.testing.assert_array_equal(a, b)
+
+    def loss(module, params, inputs):
+        carry_out, outputs = module.apply(params, carry, inputs, resets)
+        return jnp.sum(outputs * jnp.arange(features)) + sum(jnp.sum(c ** 2) for c in jax.tree.leaves(carry_out)), \
+            (carry_out, outputs)
+
+    (_, expected), expected_grads = jax.jit(jax.value_and_grad(functools.partial(loss, reference), (0, 1),
+                                                               has_aux=True))(params, inputs)
+    assert not np.allclose(expected[1][4, 1], expected[1][2, 1])  # the layer does depend on its inputs
+    (_, got), grads = jax.jit(jax.value_and_grad(functools.partial(loss, _Ours(layer, features)), (0, 1),
+                                                 has_aux=True))(params, inputs)
+    # float32 within tolerance: the input projection is one [T·B, F] matmul instead of T [B, F] ones, and
+    # the hand-written backward pass sums the kernel's gradient over all steps in one matmul
+    for a, b in zip(jax.tree.leaves((got, grads)), jax.tree.leaves((expected, expected_grads)), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    # where a reset falls, the output is the cell's from a zero state
+    _, fresh = reference.apply(params, jax.tree.map(jnp.zeros_like, carry), inputs[3:], resets[3:])
+    np.testing.assert_allclose(got[1][3:], fresh, rtol=1e-5, atol=1e-6)
 
 
 def test_minigrid_image_is_scaled_by_ten():

@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax.linen.initializers import constant, orthogonal
+from flax.linen.linear import default_kernel_init
+from flax.linen.recurrent import DenseParams
 
 from sfl_cli.agents.distributions import Categorical, DiagGaussian
 from sfl_cli.envs.jaxnav import Params as JaxNavParams
@@ -66,16 +68,137 @@ def _zero_where(resets, carry):
     return jax.tree.map(lambda c: jnp.where(resets[..., None], jnp.zeros_like(c), c), carry)
 
 
-def reset_scan(cell: nn.RNNCellBase, carry, inputs, resets):
-    """Runs `cell` over the time axis of `(inputs [T, B..., F], resets [T, B...])`, zeroing the carry
-    where `resets` is True before each step (PureJaxRL's ScannedRNN). Call inside a compact method."""
+def _stacked_params(inputs, features: int, names: tuple, biased: tuple, kernel_init):
+    """The parameters of flax Dense layers `names` on `inputs` (those in `biased` with a bias), created
+    as flax's recurrent cells create them (same names, shapes and initialisers) -> (their kernels
+    concatenated along the output axis [in, len(names)·features], their biases concatenated)."""
+    params = [DenseParams(features, use_bias=name in biased, kernel_init=kernel_init, name=name)(inputs)
+              for name in names]
+    biases = [bias for _, bias in params if bias is not None]
+    return jnp.concatenate([kernel for kernel, _ in params], axis=-1), jnp.concatenate(biases) if biases else None
 
-    def step(cell, carry, x):
-        inputs_t, resets_t = x
-        return cell(_zero_where(resets_t, carry), inputs_t)
 
-    scan = nn.scan(step, variable_broadcast="params", split_rngs={"params": False}, in_axes=0, out_axes=0)
-    return scan(cell, carry, (inputs, resets))
+def _recurrent_scan(gates, gates_vjp):
+    """A recurrent layer's time scan with a hand-written backward pass, for a cell whose carry is a tuple
+    ending in the state h that the one recurrent matmul reads: `pre = h·kernel + bias`, then
+    `gates(pre, projected_t, carry) -> (new carry, output, saved)`, and
+    `gates_vjp(saved, carry, d_new_carry, d_output) -> (d_pre, d_projected_t, d_carry apart from pre)`.
+
+    -> `scan(kernel, bias, projected [T, B, G], resets [T, B], carry) -> (carry, outputs [T, B, H])`, the
+    carry zeroed where `resets` is True before each step. The backward scan does only d_pre·kernelᵀ and
+    the cells' elementwise work per step; the kernel's and bias's gradients are one matmul and one sum
+    over all steps after it (autodiff of the scan would accumulate them one small product per step)."""
+
+    def forward(kernel, bias, projected, resets, carry):
+        def step(carry, x):
+            projected_t, resets_t = x
+            carry = _zero_where(resets_t, carry)
+            new_carry, output, saved = gates(carry[-1] @ kernel + bias, projected_t, carry)
+            return new_carry, (output, (carry, saved))
+
+        carry, (outputs, residuals) = jax.lax.scan(step, carry, (projected, resets))
+        return (carry, outputs), residuals
+
+    @jax.custom_vjp
+    def scan(kernel, bias, projected, resets, carry):
+        return forward(kernel, bias, projected, resets, carry)[0]
+
+    def scan_fwd(kernel, bias, projected, resets, carry):
+        outputs, residuals = forward(kernel, bias, projected, resets, carry)
+        return outputs, (kernel, resets, residuals)
+
+    def scan_bwd(residuals, cotangents):
+        kernel, resets, (carries, saved) = residuals
+        d_final, d_outputs = cotangents
+
+        def step(d_carry, x):
+            d_output, resets_t, carry, saved_t = x
+            d_pre, d_projected, d_before = gates_vjp(saved_t, carry, d_carry, d_output)
+            d_before = (*d_before[:-1], d_before[-1] + d_pre @ kernel.T)
+            return _zero_where(resets_t, d_before), (d_pre, d_projected)
+
+        d_carry, (d_pre, d_projected) = jax.lax.scan(step, d_final, (d_outputs, resets, carries, saved), reverse=True)
+        flat = lambda x: x.reshape(-1, x.shape[-1])
+        return flat(carries[-1]).T @ flat(d_pre), jnp.sum(flat(d_pre), axis=0), d_projected, None, d_carry
+
+    scan.defvjp(scan_fwd, scan_bwd)
+    return scan
+
+
+def _lstm_gates(pre, projected, carry):
+    c, _ = carry
+    i, f, g, o = jnp.split(pre + projected, 4, axis=-1)
+    i, f, g, o = nn.sigmoid(i), nn.sigmoid(f), jnp.tanh(g), nn.sigmoid(o)
+    c = f * c + i * g
+    tanh_c = jnp.tanh(c)
+    h = o * tanh_c
+    return (c, h), h, (i, f, g, o, tanh_c)
+
+
+def _lstm_gates_vjp(saved, carry, d_carry, d_output):
+    i, f, g, o, tanh_c = saved
+    d_c, d_h = d_carry
+    d_h = d_h + d_output
+    d_c = d_c + d_h * o * (1 - tanh_c * tanh_c)
+    d_pre = jnp.concatenate([d_c * g * i * (1 - i), d_c * carry[0] * f * (1 - f), d_c * i * (1 - g * g),
+                             d_h * tanh_c * o * (1 - o)], axis=-1)
+    return d_pre, d_pre, (d_c * f, jnp.zeros_like(d_h))
+
+
+def _gru_gates(pre, projected, carry):
+    (h,) = carry
+    x_r, x_z, x_n = jnp.split(projected, 3, axis=-1)
+    h_r, h_z, h_n = jnp.split(pre, 3, axis=-1)
+    r, z = nn.sigmoid(x_r + h_r), nn.sigmoid(x_z + h_z)
+    n = jnp.tanh(x_n + r * h_n)
+    h = (1.0 - z) * n + z * h
+    return (h,), h, (r, z, n, h_n)
+
+
+def _gru_gates_vjp(saved, carry, d_carry, d_output):
+    r, z, n, h_n = saved
+    d_h = d_carry[0] + d_output
+    d_n = d_h * (1.0 - z) * (1 - n * n)
+    d_r = d_n * h_n * r * (1 - r)
+    d_z = d_h * (carry[0] - n) * z * (1 - z)
+    return jnp.concatenate([d_r, d_z, d_n * r], axis=-1), jnp.concatenate([d_r, d_z, d_n], axis=-1), (d_h * z,)
+
+
+_lstm_scan = _recurrent_scan(_lstm_gates, _lstm_gates_vjp)
+_gru_scan = _recurrent_scan(_gru_gates, _gru_gates_vjp)
+
+
+class LSTM(nn.Module):
+    """flax's `OptimizedLSTMCell` over the time axis of `(inputs [T, B..., F], resets [T, B...])`, the carry
+    (c, h) zeroed where `resets` is True before each step, with flax's parameters (the same names,
+    shapes and initialisers, so checkpoints of the cell load). The input projection x·W_i of every step
+    is one matmul before the scan; only h·W_h + b is inside it, and the backward pass is
+    `_recurrent_scan`'s. -> (carry, outputs [T, B..., features])."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, carry, inputs, resets):
+        kernel_i, _ = _stacked_params(inputs, self.features, ("ii", "if", "ig", "io"), (), default_kernel_init)
+        gates_h = ("hi", "hf", "hg", "ho")
+        kernel_h, bias_h = _stacked_params(carry[1], self.features, gates_h, gates_h, orthogonal())
+        return _lstm_scan(kernel_h, bias_h, inputs @ kernel_i, resets, tuple(carry))
+
+
+class GRU(nn.Module):
+    """flax's `GRUCell` over the time axis, as `LSTM`: x·W_i + b_i of every step in one matmul before the
+    scan, h·W_h inside it; flax's parameters (only `hn` of the recurrent layers has a bias)."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, carry, inputs, resets):
+        gates_i = ("ir", "iz", "in")
+        kernel_i, bias_i = _stacked_params(inputs, self.features, gates_i, gates_i, default_kernel_init)
+        kernel_h, bias_hn = _stacked_params(carry, self.features, ("hr", "hz", "hn"), ("hn",), orthogonal())
+        bias_h = jnp.concatenate([jnp.zeros(2 * self.features, bias_hn.dtype), bias_hn])  # h·W_hr, h·W_hz: no bias
+        (carry,), outputs = _gru_scan(kernel_h, bias_h, inputs @ kernel_i + bias_i, resets, (carry,))
+        return carry, outputs
 
 
 class MinigridActorCritic(nn.Module):
@@ -95,7 +218,7 @@ class MinigridActorCritic(nn.Module):
         direction = _dense(self.dir_features, EMBED_GAIN, "dir_embed")(jax.nn.one_hot(obs.agent_dir, DIR_COUNT))
         embedding = jnp.concatenate([image, direction], axis=-1)
 
-        hidden, embedding = reset_scan(nn.OptimizedLSTMCell(self.lstm_size, name="lstm"), hidden, embedding, resets)
+        hidden, embedding = LSTM(self.lstm_size, name="lstm")(hidden, embedding, resets)
 
         return (hidden, *_categorical_heads(embedding, self.head_size, self.num_actions, nn.relu))
 
@@ -116,7 +239,7 @@ class JaxNavActorCritic(nn.Module):
     def __call__(self, hidden, obs, resets):
         embedding = nn.relu(_dense(self.hidden_size, EMBED_GAIN, "embed")(obs))
 
-        hidden, embedding = reset_scan(nn.GRUCell(self.gru_size, name="gru"), hidden, embedding, resets)
+        hidden, embedding = GRU(self.gru_size, name="gru")(hidden, embedding, resets)
 
         actor = nn.relu(_dense(self.head_size, HEAD_GAIN, "actor0")(embedding))
         mean = _dense(self.action_dim, ACTOR_GAIN, "actor1")(actor)
@@ -155,7 +278,7 @@ class XLandActorCritic(nn.Module):
         action = nn.Embed(self.num_actions, self.embed_size, name="action_embed")(obs.prev_action)
         embedding = jnp.concatenate([image, action, obs.prev_reward[..., None].astype(jnp.float32)], axis=-1)
 
-        hidden, embedding = reset_scan(nn.GRUCell(self.gru_size, name="gru"), hidden, embedding, resets)
+        hidden, embedding = GRU(self.gru_size, name="gru")(hidden, embedding, resets)
 
         return (hidden, *_categorical_heads(embedding, self.head_size, self.num_actions, nn.tanh))
 
