@@ -53,7 +53,10 @@ def load_example(repo: Path):
         sys.modules["wandb"] = types.ModuleType("wandb")
     spec = importlib.util.spec_from_file_location("jaxued_maze_dr", path)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except ModuleNotFoundError as error:
+        raise SflError(f"JaxUED's example needs the package {error.name!r}: pip install {error.name}") from None
     return module
 
 
