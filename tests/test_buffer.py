@@ -203,7 +203,8 @@ def reference_replay_weights(settings, stored):
     score_probs = jnp.where(total > 0, weights / jnp.where(total > 0, total, 1.0), 0.0)
     staleness = jnp.where(mask, stored.episode_count - stored.timestamps, 0).astype(jnp.float32)
     total = jnp.sum(staleness)
-    staleness_probs = jnp.where(total > 0, staleness / jnp.where(total > 0, total, 1.0), mask / jnp.maximum(stored.size, 1))
+    uniform = mask / jnp.maximum(stored.size, 1)
+    staleness_probs = jnp.where(total > 0, staleness / jnp.where(total > 0, total, 1.0), uniform)
     coeff = settings.staleness_coeff
     return (1 - coeff) * score_probs + coeff * staleness_probs
 
@@ -228,7 +229,8 @@ def reference_insert_batch(settings, stored, levels, level_scores, extras):
                          jnp.argmin(reference_replay_weights(settings, stored)))
         better = score > stored.scores[slot]
         written = stored.replace(levels=write(stored.levels, slot, level), scores=stored.scores.at[slot].set(score),
-                                 timestamps=stored.timestamps.at[slot].set(count), extras=write(stored.extras, slot, extra),
+                                 timestamps=stored.timestamps.at[slot].set(count),
+                                 extras=write(stored.extras, slot, extra),
                                  size=jnp.minimum(stored.size + 1, settings.capacity))
         result, result_slot = select(better, written, stored).replace(episode_count=count), jnp.where(better, slot, -1)
         if settings.duplicate_check:
@@ -237,7 +239,8 @@ def reference_insert_batch(settings, stored, levels, level_scores, extras):
             updated = stored.replace(scores=stored.scores.at[existing].set(score),
                                      timestamps=stored.timestamps.at[existing].set(count),
                                      extras=write(stored.extras, existing, extra), episode_count=count)
-            result, result_slot = select(existing >= 0, updated, result), jnp.where(existing >= 0, existing, result_slot)
+            result = select(existing >= 0, updated, result)
+            result_slot = jnp.where(existing >= 0, existing, result_slot)
         return result, result_slot
 
     return jax.lax.scan(insert_one, stored, (levels, level_scores, extras))
