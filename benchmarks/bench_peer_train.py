@@ -8,14 +8,15 @@ and batch, in the same run.
 Ours: the program `sfl train --env minigrid --method dr --preset paper --set ppo.num_envs=32
 --set ppo.num_steps=256` runs (`train.trainer_for`, one `Trainer.update` per call: rollout on fresh
 random 60-wall levels, GAE, 4 epochs × 4 minibatches of PPO, the per-update metrics).
-Theirs: the example's module and the checkout's `jaxued` package, imported from the checkout at run
-time with wandb stubbed out if it is not installed (only its `main` logs): its `ActorCritic` (conv 16 +
-LSTM 256 + 32-unit heads, as ours), `TrainState`, `sample_trajectories_rnn`, `compute_gae` and
-`update_actor_critic_rnn`, put together as its `main` puts them together (its `create_train_state` and `train_step` are closures inside `main`,
-so this script repeats those few lines: the `AutoResetWrapper`-ed `Maze` with normalised observations,
-the same optimiser chain, one train step = sample, GAE, PPO update). Its PPO settings are set to ours
-(epochs, minibatches, clip, entropy and critic coefficients; γ and λ do not change the work); its
-`train_and_eval_step` scans 250 train steps per call and evaluates, here each call is one train step.
+Theirs: the example's module and the checkout's `jaxued` package, imported from the checkout at run time
+with wandb stubbed out if it is not installed (only its `main` logs): its `ActorCritic` (conv 16 + LSTM
+256 + 32-unit heads, as ours), `TrainState`, `sample_trajectories_rnn`, `compute_gae` and
+`update_actor_critic_rnn`, put together as its `main` puts them together (its `create_train_state` and
+`train_step` are closures inside `main`, so this script repeats those few lines: the
+`AutoResetWrapper`-ed `Maze` with normalised observations, the same optimiser chain, one train step =
+sample, GAE, PPO update). Its PPO settings are set to ours (epochs, minibatches, clip, entropy and
+critic coefficients; γ and λ do not change the work); its `train_and_eval_step` scans 250 train steps
+per call and evaluates, here each call is one train step.
 
 Each side is compiled ahead of time (not timed), then `--updates` calls are timed, ours and theirs
 interleaved, each with `block_until_ready`; the table gives the median of updates 3-7 (the first
