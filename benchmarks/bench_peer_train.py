@@ -19,8 +19,8 @@ critic coefficients; γ and λ do not change the work); its `train_and_eval_step
 per call and evaluates, here each call is one train step.
 
 Each side is compiled ahead of time (not timed), then `--updates` calls are timed, ours and theirs
-interleaved, each with `block_until_ready`; the table gives the median of updates 3-7 (the first
-updates run on new buffers) and the ratio of env steps per second.
+interleaved, each with `block_until_ready`; the table gives the median of updates 3-7 (issue 17's
+protocol) and the ratio of env steps per second.
 """
 
 from __future__ import annotations
