@@ -6,7 +6,8 @@ Each method runs `sfl train`'s program (`train.run`, the cpu preset, 1 seed, no 
 for `--updates` updates in a temporary run directory. Its rate is env steps per second of wall time
 over the updates after the first two (compilation excluded), refreshes included: total env steps /
 total (update + refresh) time. PLR-family cpu presets roll out longer (see config.CPU_PLR), so they
-take more steps per update; steps/s is the comparable number.
+take more steps per update; steps/s is the comparable number. For the PLR family the last column is the
+update time once the buffer is full (the robust methods take no PPO step while it fills).
 """
 
 from __future__ import annotations
@@ -32,8 +33,11 @@ def measure(env: str, method: str, updates: int) -> dict:
         rows = runs.read_metrics(run_dir)[2:]
     seconds = sum(row["time_update"] + row["time_refresh"] for row in rows)
     steps = train.env_steps_per_update(config) * len(rows)
+    # PLR family: the buffer fills first (every update new levels: a robust method takes no step then)
+    full = [row for row in rows if row.get("buffer_size", 0) >= config.get("plr", {}).get("capacity", 1)]
     return {"method": method, "steps_per_update": train.env_steps_per_update(config), "steps_per_second": steps / seconds,
-            "seconds_per_update": seconds / len(rows), "wall_seconds": wall}
+            "seconds_per_update": seconds / len(rows), "wall_seconds": wall,
+            "seconds_per_update_buffer_full": (sum(row["time_update"] for row in full) / len(full)) if full else None}
 
 
 def main():
@@ -51,11 +55,12 @@ def main():
         print(json.dumps(results, indent=2))
         return
     print(f"{args.env}, cpu preset, {args.updates} updates, jax {jax.__version__} on {jax.default_backend()}")
-    print(f"{'method':<15}{'steps/update':>13}{'s/update':>10}{'steps/s':>10}{'vs DR':>8}")
+    print(f"{'method':<15}{'steps/update':>13}{'s/update':>10}{'steps/s':>10}{'vs DR':>8}{'s/update, buffer full':>23}")
     for row in results:
         ratio = f"{row['relative_to_dr']:.2f}" if row["relative_to_dr"] else "-"
+        full = row["seconds_per_update_buffer_full"]
         print(f"{row['method']:<15}{row['steps_per_update']:>13,}{row['seconds_per_update']:>10.2f}"
-              f"{row['steps_per_second']:>10,.0f}{ratio:>8}")
+              f"{row['steps_per_second']:>10,.0f}{ratio:>8}{'-' if full is None else f'{full:.3f}':>23}")
 
 
 if __name__ == "__main__":
