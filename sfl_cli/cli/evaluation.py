@@ -17,8 +17,9 @@ from sfl_cli.statistics import DEFAULT_SAMPLES
 
 RUNS_HELP = ("A run directory written by `sfl train` (all its seeds), or some of its seeds as RUN:seed=1 or "
              "RUN:seed=0,2. Runs are labelled by directory name.")
-LEVELS_HELP = ("Level set to evaluate on (Parquet, of the runs' env). Default: the env's shipped 10,000 solvable "
-               "levels (levelsets/minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet).")
+LEVELS_HELP = ("Level set to evaluate on (Parquet, of the runs' env). Default: the env's 10,000 solvable levels "
+               "shipped with sfl (minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet, "
+               "xland-10k.parquet; the repository's levelsets/, installed as package data).")
 NUM_LEVELS_HELP = ("Evaluate on the first N levels of the set only (a quicker, noisier estimate; the "
                    "published protocol uses all 10,000).")
 EPISODES_HELP = "Independent episodes per level and pass, run in parallel to completion."
