@@ -2,7 +2,7 @@
 
     python benchmarks/bench_train.py [--envs minigrid,jaxnav,jaxnav-multi] [--presets paper,cpu]
                                      [--seeds 1] [--updates 3] [--refreshes 1]
-                                     [--num-envs N] [--num-steps N] [--json]
+                                     [--num-envs N] [--num-steps N] [--json] [--phases]
 
 A quick check on a small CPU: `python benchmarks/bench_train.py --envs minigrid --presets cpu`.
 
@@ -171,6 +171,49 @@ def measure(config: dict, updates: int, refreshes: int, peak: float) -> dict:
     return row
 
 
+def measure_phases(config: dict, calls: int, peak: float) -> dict:
+    """The update's two phases timed apart (the trainer's own pieces, each jitted): the rollout (levels,
+    reset, `num_steps` acting steps and GAE: `Trainer._begin_one` + `_collect_chunk`) and the PPO step
+    (`_ppo_step`), each against its FLOP time at the measured matmul rate: rollout f·A·(1 + 1/S) per env
+    step (forward passes), PPO f·A·3E (forward + backward of E epochs)."""
+    trainer = train.trainer_for(config)
+    states = jax.block_until_ready(trainer.init(train.seed_keys(config)))
+
+    def rollout_phase(states):
+        begun = jax.vmap(trainer._begin_one)(states)
+        return begun, jax.vmap(trainer._collect_chunk)(states.train_state, begun["start"], begun["keys"])
+
+    def ppo_phase(states, begun, collected):
+        return jax.vmap(trainer._ppo_step)(states.train_state, begun["start"].hidden, collected["batch"],
+                                           begun["key_ppo"], begun["gradient"])
+
+    tick = time.perf_counter()
+    rollout_fn = jax.jit(rollout_phase).lower(states).compile()
+    begun, collected = jax.block_until_ready(rollout_fn(states))
+    ppo_fn = jax.jit(ppo_phase).lower(states, begun, collected).compile()
+    compile_s = time.perf_counter() - tick
+    jax.block_until_ready(ppo_fn(states, begun, collected))  # warm-up, untimed
+    timed = lambda fn: min(_elapsed(fn) for _ in range(calls))
+    t_rollout = timed(lambda: rollout_fn(states))
+    t_ppo = timed(lambda: ppo_fn(states, begun, collected))
+    ppo, seeds = config["ppo"], config["seeds"]
+    steps = train.env_steps_per_update(config) * seeds
+    forward = env_flops(trainer, config)
+    rollout_flops = forward * steps * (1 + 1 / ppo["num_steps"])
+    ppo_flops = forward * steps * 3 * ppo["epochs"]
+    return {"env": config["env"]["name"], "preset": config["preset"], "num_envs": ppo["num_envs"],
+            "num_steps": ppo["num_steps"], "seeds": seeds, "network": config["network"], "compile_s": compile_s,
+            "t_rollout_s": t_rollout, "t_ppo_s": t_ppo, "rollout_flop_time_s": rollout_flops / peak,
+            "ppo_flop_time_s": ppo_flops / peak, "rollout_over_flop_time": t_rollout / (rollout_flops / peak),
+            "ppo_peak_fraction": ppo_flops / t_ppo / peak, "matmul_flops_per_s": peak}
+
+
+def _elapsed(fn) -> float:
+    tick = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - tick
+
+
 HEADER = (f"{'env':<13} {'preset':<10} {'method':<6} {'envs×steps':>10} {'seeds':>5} {'upd s':>8} {'steps/s':>10} "
           f"{'T':>4} {'refresh s':>9} {'ref/T·upd':>9} {'SFL/DR':>7} {'GFLOP/s':>8} {'%peak':>6} {'ref %peak':>9}")
 
@@ -200,6 +243,8 @@ def main() -> None:
                         help=f"paper preset's num_steps (0: published; default: published on a GPU, "
                              f"{CPU_SCALED['num_steps']} on a CPU)")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON (one object per line)")
+    parser.add_argument("--phases", action="store_true", help="instead: time DR's rollout and PPO phases apart, "
+                        "each against its FLOP time at the measured matmul rate (best of --updates calls)")
     args = parser.parse_args()
     names = [name for name in args.envs.split(",") if name]
     presets = [name for name in args.presets.split(",") if name]
@@ -216,7 +261,21 @@ def main() -> None:
         print(f"jax {jax.__version__} on {device.platform} ({getattr(device, 'device_kind', '')}, "
               f"{jax.device_count()} device(s)); float32 matmul {MATMUL_SIZE}x{MATMUL_SIZE}: {peak / 1e9:,.1f} GFLOP/s",
               flush=True)
-        print(HEADER, flush=True)
+        print("" if args.phases else HEADER, flush=True)
+    if args.phases:
+        for name in names:
+            for preset in presets:
+                dr_config, _, label, _ = configs(name, preset, args.num_envs, args.num_steps, args.seeds)
+                peak = max(peak, matmul_rate())
+                row = measure_phases(dr_config, args.updates, peak)
+                row.update(label=label, backend=device.platform)
+                print(json.dumps(row) if args.json else
+                      f"{name:<13} {label:<10} {row['num_envs']:>4}×{row['num_steps']:<5} rollout "
+                      f"{row['t_rollout_s']:.2f} s ({row['rollout_over_flop_time']:.2f}× its FLOP time "
+                      f"{row['rollout_flop_time_s']:.2f} s) · PPO {row['t_ppo_s']:.2f} s "
+                      f"({row['ppo_peak_fraction']:.1%} of the matmul rate) · compile {row['compile_s']:.0f} s",
+                      flush=True)
+        return
     notes = []
     for name in names:
         for preset in presets:
