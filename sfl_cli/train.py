@@ -25,6 +25,7 @@ from flax import struct
 from flax.training.train_state import TrainState
 
 from sfl_cli import curricula, distributed, envs, levelsets, rollout
+from sfl_cli import ledger as compute
 from sfl_cli.agents import networks, policy, ppo
 from sfl_cli.curricula import scores
 
@@ -229,10 +230,7 @@ class Trainer:
         num_steps, num_envs, agents = self.chunk_steps, settings["num_envs"], self.num_agents
         params = train_state.params
         final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_collect, start, num_steps)
-        _, _, _, last_value = self.policy(params, final.hidden, final.obs, final.resets, key_value)
-
-        agent_done, advantages, targets = agent_advantages(trajectory, final, last_value, settings["gamma"],
-                                                           settings["gae_lambda"], trial_return=self.env.meta_rl)
+        agent_done, advantages, targets = self._advantages(params, final, trajectory, key_value)
         actors = lambda x: x.reshape((num_steps, num_envs * agents) + x.shape[3:])
         transitions = ppo.Transition(
             obs=jax.tree.map(actors, trajectory.obs) if self.env.agent_axis else trajectory.obs,
@@ -243,6 +241,14 @@ class Trainer:
         )
         return {"final": final, "trajectory": trajectory, "advantages": advantages,
                 "batch": (transitions, actors(advantages), actors(targets))}
+
+    def _advantages(self, params, final: rollout.RolloutState, trajectory: rollout.Trajectory, key):
+        """`agent_advantages` with PPO's γ and λ, bootstrapped from V after the last step (the action drawn
+        with it, by `key`, is not used); over the whole trial on meta-RL envs."""
+        settings = self.config["ppo"]
+        _, _, _, last_value = self.policy(params, final.hidden, final.obs, final.resets, key)
+        return agent_advantages(trajectory, final, last_value, settings["gamma"], settings["gae_lambda"],
+                                trial_return=self.env.meta_rl)
 
     def _ppo_step(self, train_state: TrainState, hidden, batch, key, gradient):
         """PPO on a collected chunk from the hidden state at its start; the old state is kept where the
@@ -307,16 +313,11 @@ class Trainer:
         (same key, same episodes, so the same counts), its GAE with PPO's γ and λ (over the trial on meta-RL
         envs, as training does), over the first `max_episodes` completed episodes of each level. Only what
         the scores read of each step is kept, not the observations."""
-        settings = self.config["ppo"]
         key_begin, key_run = jax.random.split(key)
         start = rollout.begin(self.env, self.env_params, key_begin, levels, self.initial_hidden, self.num_agents)
         final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_run, start, num_steps,
                                             keep=rollout.outcomes_only)
-        # V after the last step, to bootstrap GAE (the action drawn with it is not used)
-        _, _, _, last_value = self.policy(params, final.hidden, final.obs, final.resets,
-                                          jax.random.fold_in(key_run, num_steps))
-        _, advantages, _ = agent_advantages(trajectory, final, last_value, settings["gamma"], settings["gae_lambda"],
-                                            trial_return=self.env.meta_rl)
+        _, advantages, _ = self._advantages(params, final, trajectory, jax.random.fold_in(key_run, num_steps))
         counted = trajectory.dones & (jnp.cumsum(trajectory.dones, axis=0) <= max_episodes)
         return scores.episode_stats(trajectory.values, advantages, trajectory.rewards, counted, trajectory.masks,
                                     trajectory.success)
@@ -556,56 +557,6 @@ def trainer_for(config: dict) -> Trainer:
     return _TRAINERS[key]
 
 
-class CompileClock:
-    """Seconds JAX spends tracing, lowering and compiling, from its monitoring events (the union of their
-    time spans, so nested traces count once): training wall time is measured without them."""
-
-    EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
-              "/jax/core/compile/backend_compile_duration")
-    spans: list = []
-    _listening = False
-
-    @classmethod
-    def start(cls):
-        if not cls._listening:
-            jax.monitoring.register_event_time_span_listener(cls._record)
-            cls._listening = True
-
-    @classmethod
-    def _record(cls, event, start, end, **_):
-        if event in cls.EVENTS:
-            cls.spans.append((start, end))
-
-    @classmethod
-    def seconds_between(cls, begin: float, end: float) -> float:
-        total, reach = 0.0, begin
-        for span_start, span_end in sorted(cls.spans):
-            span_start, span_end = max(span_start, reach), min(span_end, end)
-            if span_end > span_start:
-                total, reach = total + span_end - span_start, span_end
-        return total
-
-
-LEDGER = ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps", "wall_seconds",
-          "compile_seconds")
-
-
-def _restored_ledger(saved, rows: list[dict], seeds: int) -> dict:
-    """The ledger at a checkpoint: as saved with it, else (a run written before the ledger) the last kept
-    metrics row's counters, else zeros."""
-    if saved is not None:
-        return {"train_env_steps": int(saved["train_env_steps"]), "scoring_env_steps": int(saved["scoring_env_steps"]),
-                "eval_env_steps": np.asarray(saved["eval_env_steps"], np.int64).reshape(seeds),
-                "wall_seconds": float(saved["wall_seconds"]), "compile_seconds": float(saved["compile_seconds"])}
-    last = [row for row in rows if row["update"] == rows[-1]["update"]] if rows else []
-    if last and "total_env_steps" in last[0]:
-        return {"train_env_steps": int(last[0]["train_env_steps"]), "scoring_env_steps": int(last[0]["scoring_env_steps"]),
-                "eval_env_steps": np.array([row["eval_env_steps"] for row in last], np.int64),
-                "wall_seconds": float(last[0]["wall_seconds"]), "compile_seconds": float(last[0]["compile_seconds"])}
-    return {"train_env_steps": 0, "scoring_env_steps": 0, "eval_env_steps": np.zeros(seeds, np.int64),
-            "wall_seconds": 0.0, "compile_seconds": 0.0}
-
-
 def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) -> dict:
     """Train (or continue) the run in `run_dir`; returns its final status.
 
@@ -622,8 +573,6 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
 
     from sfl_cli import runs
 
-    CompileClock.start()
-    session_start = time.time()
     run_dir = Path(run_dir)
     trainer = trainer_for(config)
     seeds = [config["seed"] + i for i in range(config["seeds"])]
@@ -636,49 +585,36 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     if resume:
         rows = [row for row in runs.read_metrics(run_dir) if row["update"] < update]
         log(f"resuming {run_dir} at update {update}")
-    ledger = _restored_ledger(saved_ledger, rows, len(seeds))
-    prior_wall, prior_compile = ledger["wall_seconds"], ledger["compile_seconds"]
+    steps = env_steps_per_update(config)
+    every = trainer.curriculum.refresh_every
+    ledger = compute.Ledger.restore(saved_ledger, len(seeds), update, steps, every, trainer.curriculum.scoring_env_steps)
     total = config["ppo"]["updates"]
     budget = parse_duration(config["run"]["time_budget"])
     step_budget = config["run"].get("step_budget")
-    every = trainer.curriculum.refresh_every
     eval_every, checkpoint_every = config["eval"]["every"], config["run"]["checkpoint_every"]
     probe_every = config.get("probe", {}).get("every") or 0
     status = {"updates_done": update, "updates_total": total, "state": "running",
               "devices": [str(device) for device in jax.devices()], "sharding": sharding_mode(config)}
 
-    def clock():
-        now = time.time()
-        compiling = CompileClock.seconds_between(session_start, now)
-        ledger["compile_seconds"] = prior_compile + compiling
-        ledger["wall_seconds"] = prior_wall + (now - session_start) - compiling
-
-    def counters(index: int) -> dict:
-        evaluation = int(ledger["eval_env_steps"][index])
-        return {"train_env_steps": ledger["train_env_steps"], "scoring_env_steps": ledger["scoring_env_steps"],
-                "eval_env_steps": evaluation,
-                "total_env_steps": ledger["train_env_steps"] + ledger["scoring_env_steps"] + evaluation,
-                "wall_seconds": ledger["wall_seconds"], "compile_seconds": ledger["compile_seconds"]}
-
     def save(state_name: str):
-        clock()
-        largest = int(np.argmax(ledger["eval_env_steps"]))
-        status.update(updates_done=update, state=state_name, **counters(largest),
-                      elapsed_seconds=ledger["wall_seconds"] + ledger["compile_seconds"],
+        ledger.tick()
+        status.update(updates_done=update, state=state_name, **ledger.largest(),
+                      elapsed_seconds=ledger.wall_seconds + ledger.compile_seconds,
                       time_budget=config["run"]["time_budget"] or None, step_budget=step_budget)
         host_states = distributed.to_host(states)  # every host takes part; host 0 writes
         if not distributed.is_writer():
             return
-        runs.save_checkpoint(run_dir, host_states, update, ledger)
+        runs.save_checkpoint(run_dir, host_states, update, ledger.saved())
         for index, seed in enumerate(seeds):
             runs.save_params(run_dir, seed, jax.tree.map(lambda x: x[index], host_states.train_state.params))
         runs.write_metrics(run_dir, rows)
         runs.write_json(run_dir / runs.STATUS, status)
 
+    def out_of_time() -> bool:
+        return budget is not None and ledger.wall_seconds >= budget
+
     def out_of_budget() -> bool:
-        spent_steps = max(counters(index)["total_env_steps"] for index in range(len(seeds)))
-        return ((budget is not None and ledger["wall_seconds"] >= budget)
-                or (step_budget is not None and spent_steps >= step_budget))
+        return out_of_time() or (step_budget is not None and ledger.largest()["total_env_steps"] >= step_budget)
 
     stop = distributed.agree(out_of_budget())  # only a resumed run can be: nothing of this session counted yet
     while update < total and not stop:
@@ -687,28 +623,27 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
             tick = time.perf_counter()
             states = jax.block_until_ready(trainer.refresh(states))
             timings["time_refresh"] = time.perf_counter() - tick
-            ledger["scoring_env_steps"] += trainer.curriculum.scoring_env_steps
+            ledger.scoring_env_steps += trainer.curriculum.scoring_env_steps
         tick = time.perf_counter()
         states, metrics = jax.block_until_ready(trainer.update(states))
         timings["time_update"] = time.perf_counter() - tick
-        steps = env_steps_per_update(config)
-        ledger["train_env_steps"] += steps
+        ledger.train_env_steps += steps
         metrics = distributed.to_host(metrics)
         test = None
         if eval_every and trainer.test_set is not None and (update + 1) % eval_every == 0:
             tick = time.perf_counter()
             test, test_return, test_steps = distributed.to_host(trainer.evaluate_test_set(states, seed_array))
-            ledger["eval_env_steps"] = ledger["eval_env_steps"] + np.asarray(test_steps, np.int64)
+            ledger.eval_env_steps += np.asarray(test_steps, np.int64)
             timings["time_eval"] = time.perf_counter() - tick
         if probe_every and (update + 1) % probe_every == 0:
             tick = time.perf_counter()
             probed, probe_steps = distributed.to_host(trainer.probe(states, seed_array, jnp.int32(update)))
             metrics = {**metrics, **probed}
-            ledger["eval_env_steps"] = ledger["eval_env_steps"] + np.asarray(probe_steps, np.int64)
+            ledger.eval_env_steps += np.asarray(probe_steps, np.int64)
             timings["time_probe"] = time.perf_counter() - tick
-        clock()
+        ledger.tick()
         for index, seed in enumerate(seeds):
-            row = {"update": update, "seed": seed, "env_steps": ledger["train_env_steps"], **counters(index),
+            row = {"update": update, "seed": seed, "env_steps": ledger.train_env_steps, **ledger.counters(index),
                    **{name: float(value[index]) for name, value in metrics.items()}, **timings,
                    "steps_per_second": steps * len(seeds) / (timings["time_update"] + timings["time_refresh"])}
             if test is not None:
@@ -728,8 +663,8 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
             save("running")
     finished = update >= total
     if stop and not finished:
-        spent = (f"{ledger['wall_seconds']:.0f} s of training wall time" if budget is not None and
-                 ledger["wall_seconds"] >= budget else f"{max(counters(i)['total_env_steps'] for i in range(len(seeds))):,} env steps")
+        spent = (f"{ledger.wall_seconds:.0f} s of training wall time" if out_of_time()
+                 else f"{ledger.largest()['total_env_steps']:,} env steps")
         log(f"budget reached ({spent}) after {update} of {total} updates; continue with --resume")
     save("finished" if finished else "stopped")
     host_curricula = distributed.to_host(states.curriculum)

@@ -204,3 +204,19 @@ def test_trainer_test_success_equals_sfl_eval(run_cli, tmp_path):
         last[f"test_success/{name}"] for name in report["levels"]]
     returns = [level["mean_return"]["per_seed"][0] for level in levels]
     assert np.mean(returns) == pytest.approx(last["test_return"], rel=1e-5) and len(set(returns)) > 1
+
+
+def test_a_checkpoint_from_before_the_ledger_restores_its_step_counts():
+    """Training and scoring steps follow from the update count: 5 updates of 32 steps; SFL refreshing every
+    2 updates has refreshed at updates 0, 2 and 4."""
+    from sfl_cli.ledger import Ledger
+
+    ledger = Ledger.restore(None, 2, 5, TRAIN_STEPS, 2, SCORING_STEPS)
+    assert ledger.counters(1) == {"train_env_steps": 5 * TRAIN_STEPS, "scoring_env_steps": 3 * SCORING_STEPS,
+                                  "eval_env_steps": 0, "total_env_steps": 5 * TRAIN_STEPS + 3 * SCORING_STEPS,
+                                  "wall_seconds": 0.0, "compile_seconds": 0.0}
+    assert Ledger.restore(None, 1, 4, TRAIN_STEPS, None, 0).counters(0)["scoring_env_steps"] == 0
+    saved = Ledger(2, 10, 20, [3, 7], 1.5, 2.5).saved()
+    restored = Ledger.restore(saved, 2, 5, TRAIN_STEPS, 2, SCORING_STEPS)
+    assert restored.largest() == {"train_env_steps": 10, "scoring_env_steps": 20, "eval_env_steps": 7,
+                                  "total_env_steps": 37, "wall_seconds": 1.5, "compile_seconds": 2.5}
