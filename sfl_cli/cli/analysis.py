@@ -8,7 +8,8 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from sfl_cli.cli.common import app, print_json, progress_bar, stderr, stdout
+from sfl_cli.cli.common import (app, bootstrap_seed_option, ci_method_option, print_json, progress_bar, samples_option,
+                                stderr, stdout)
 from sfl_cli.errors import SflError
 
 
@@ -165,11 +166,9 @@ def training_curves(
                                        "interval over seeds of the mean (seeds resampled with replacement) instead of "
                                        "± SE; the JSON gains ci: [low, high] per curve, ci_level, bootstrap_samples "
                                        "(docs/statistics.md)."),
-    bootstrap_samples: int = typer.Option(2000, "--bootstrap-samples", metavar="B", help="Bootstrap resamples for --ci."),
-    bootstrap_seed: int = typer.Option(0, "--bootstrap-seed", metavar="S", help="Seed of the bootstrap's draws for "
-                                       "--ci: the same seed gives the same intervals."),
-    ci_method: str = typer.Option("percentile", "--ci-method", help="percentile (default) or bca (scipy's "
-                                  "bias-corrected and accelerated interval)."),
+    bootstrap_samples: int = samples_option(),
+    bootstrap_seed: int = bootstrap_seed_option(),
+    ci_method: str = ci_method_option(),
 ):
     """Training curves: each metric of each run against one counter of the compute ledger, mean ± SE over
     seeds (SE = std(ddof=1)/sqrt(seeds)), at the updates where the metric was logged (test_success: every

@@ -103,6 +103,23 @@ def progress_bar(*columns) -> Progress:
     return LoggedProgress(*columns, TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
 
 
+def samples_option():
+    """--bootstrap-samples, as every command with --ci takes it."""
+    from sfl_cli.statistics import DEFAULT_SAMPLES
+
+    return typer.Option(DEFAULT_SAMPLES, "--bootstrap-samples", metavar="B", help="Bootstrap resamples for --ci.")
+
+
+def bootstrap_seed_option():
+    return typer.Option(0, "--bootstrap-seed", metavar="S", help="Seed of the bootstrap's draws for --ci: the same "
+                        "seed gives the same intervals.")
+
+
+def ci_method_option():
+    return typer.Option("percentile", "--ci-method", help="percentile (the default) or bca (scipy's bias-corrected "
+                        "and accelerated interval; only for intervals over seeds: sfl eval, sfl curves).")
+
+
 def print_json(data) -> None:
     sys.stdout.write(json.dumps(data, indent=2) + "\n")
 

@@ -11,9 +11,9 @@ import typer
 from rich.progress import Progress
 from rich.table import Table
 
-from sfl_cli.cli.common import app, print_json, progress_bar, stderr, stdout
+from sfl_cli.cli.common import (app, bootstrap_seed_option, ci_method_option, print_json, progress_bar, samples_option,
+                                stderr, stdout)
 from sfl_cli.errors import SflError
-from sfl_cli.statistics import DEFAULT_SAMPLES
 
 RUNS_HELP = ("A run directory written by `sfl train` (all its seeds), or some of its seeds as RUN:seed=1 or "
              "RUN:seed=0,2. Runs are labelled by directory name.")
@@ -27,10 +27,6 @@ CI_HELP = ("Also give a LEVEL % bootstrap confidence interval (e.g. --ci 95) of 
            "0.62 [0.55, 0.68] and in the JSON as ci, ci_level, bootstrap_samples (docs/statistics.md).")
 STRATIFIED_HELP = (" Stratified: every resample draws the levels and each run's seeds with replacement, "
                    "independently, and recomputes the statistic (over levels only for a one-seed run).")
-SAMPLES_HELP = "Bootstrap resamples for --ci."
-BOOTSTRAP_SEED_HELP = "Seed of the bootstrap's draws for --ci: the same seed gives the same intervals."
-CI_METHOD_HELP = ("percentile (the default) or bca (scipy's bias-corrected and accelerated interval; only for "
-                  "intervals over seeds, i.e. sfl eval).")
 
 
 def _evaluation_progress(progress: Progress):
@@ -124,18 +120,6 @@ def _json_safe(value):
     return value
 
 
-def _samples_option():
-    return typer.Option(DEFAULT_SAMPLES, "--bootstrap-samples", metavar="B", help=SAMPLES_HELP)
-
-
-def _bootstrap_seed_option():
-    return typer.Option(0, "--bootstrap-seed", metavar="S", help=BOOTSTRAP_SEED_HELP)
-
-
-def _ci_method_option():
-    return typer.Option("percentile", "--ci-method", help=CI_METHOD_HELP)
-
-
 @app.command()
 def cvar(
     run_dirs: List[str] = typer.Argument(..., metavar="RUN...", help=RUNS_HELP),
@@ -152,9 +136,9 @@ def cvar(
                                           "(with --ci, the interval of the difference, paired on the same resampled "
                                           "levels)."),
     ci: Optional[float] = typer.Option(None, "--ci", metavar="LEVEL", help=CI_HELP + STRATIFIED_HELP),
-    bootstrap_samples: int = _samples_option(),
-    bootstrap_seed: int = _bootstrap_seed_option(),
-    ci_method: str = _ci_method_option(),
+    bootstrap_samples: int = samples_option(),
+    bootstrap_seed: int = bootstrap_seed_option(),
+    ci_method: str = ci_method_option(),
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout: {levels (the file), "
                                  "num_levels, episodes, runs: [{run, env, method, seeds, updates_done, updates_total, "
                                  "state, total_env_steps, wall_seconds, mean_success, cvar: {α: {mean, se, "
@@ -282,9 +266,9 @@ def dominate(
     ci: Optional[float] = typer.Option(None, "--ci", metavar="LEVEL", help="Also give a LEVEL % bootstrap "
                                        "confidence interval (e.g. --ci 95) of the probability of improvement."
                                        + STRATIFIED_HELP),
-    bootstrap_samples: int = _samples_option(),
-    bootstrap_seed: int = _bootstrap_seed_option(),
-    ci_method: str = _ci_method_option(),
+    bootstrap_samples: int = samples_option(),
+    bootstrap_seed: int = bootstrap_seed_option(),
+    ci_method: str = ci_method_option(),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw the heatmaps (10×10 bins over [0, 1]², colour "
                                         "log(count+1), counts in the cells, y = x line; P(A > B) in the title) into "
                                         "this image file."),
@@ -352,9 +336,9 @@ def evaluate_test_set(
     episodes: int = typer.Option(10, "--episodes", help="Independent episodes per level."),
     ci: Optional[float] = typer.Option(None, "--ci", metavar="LEVEL", help=CI_HELP + " Over seeds only: the "
                                        "hand-designed levels are a fixed set, not a sample (none for one seed)."),
-    bootstrap_samples: int = _samples_option(),
-    bootstrap_seed: int = _bootstrap_seed_option(),
-    ci_method: str = _ci_method_option(),
+    bootstrap_samples: int = samples_option(),
+    bootstrap_seed: int = bootstrap_seed_option(),
+    ci_method: str = ci_method_option(),
     as_json: bool = typer.Option(False, "--json", help="Print as JSON on stdout: {test_set, episodes, levels, runs: "
                                  "[{run, env, method, seeds, updates_done, updates_total, state, total_env_steps, "
                                  "wall_seconds, mean_success, levels: [{name, success, mean_return}]}]}, each "
