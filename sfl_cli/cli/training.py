@@ -53,10 +53,11 @@ def train(
                                           "--time-budget and --step-budget may change; options that change what "
                                           "the run is are refused."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Resolve and validate everything, print the resolved "
-                                 "config and the env steps per update by the ledger's definitions (train, "
-                                 "scoring and at most eval, averaged over their periods); write and compile nothing."),
+                                 "config, the env steps per update by the ledger's definitions (train, "
+                                 "scoring and at most eval, averaged over their periods) and an estimate of the "
+                                 "device memory the run needs (from shapes alone); write and compile nothing."),
     as_json: bool = typer.Option(False, "--json", help="Print the final status as JSON on stdout (with --dry-run: "
-                                 "{config, cost_per_update})."),
+                                 "{config, cost_per_update, device_memory} (bytes))."),
     multi_host: bool = typer.Option(False, "--distributed", help="Join a multi-host run (jax.distributed): run the "
                                     "same command on every host, with --out on a shared filesystem. The coordinator "
                                     "is found on SLURM, Open MPI, Kubernetes and Cloud TPU; elsewhere set "
@@ -66,7 +67,7 @@ def train(
     import time
 
     from sfl_cli import config as configuration
-    from sfl_cli import distributed, runs
+    from sfl_cli import distributed, memory, runs
     from sfl_cli import train as training
 
     if step_budget is not None and not (step_budget >= 1 and float(step_budget).is_integer()):
@@ -105,10 +106,11 @@ def train(
     if dry_run:
         cost = training.cost_per_update(config)
         shown = {key: value for key, value in config.items() if key != "versions"}
+        device_memory = memory.estimate(shown)
         if as_json:
-            print_json({"run": str(run_dir), "config": shown, "cost_per_update": cost})
+            print_json({"run": str(run_dir), "config": shown, "cost_per_update": cost, "device_memory": device_memory})
         else:
-            print_dry_run(str(run_dir), shown, cost)
+            print_dry_run(str(run_dir), shown, cost, device_memory)
         return
     if resume is not None and distributed.is_writer():
         runs.write_json(run_dir / runs.CONFIG, config)
@@ -137,7 +139,15 @@ def train(
         print_run(runs.summarize(run_dir))
 
 
-def print_dry_run(run_dir: str, config: dict, cost: dict) -> None:
+MEMORY_ROWS = {"parameters": "parameters", "optimizer_state": "optimizer state (Adam)",
+               "level_buffers": "level buffers (PLR, SFL)", "training_state": "= training state",
+               "rollout_states": "update: rollout start and end states", "rollout_buffer": "update: rollout buffer",
+               "ppo_step": "update: PPO step (shuffled batch, minibatch activations, gradients)",
+               "update": "= update", "score_collection": "score collection (SFL)",
+               "evaluation": "evaluation (test set, probe)", "total": "total: 2 × training state + largest phase"}
+
+
+def print_dry_run(run_dir: str, config: dict, cost: dict, device_memory: dict) -> None:
     import json
 
     from rich.table import Table
@@ -153,4 +163,11 @@ def print_dry_run(run_dir: str, config: dict, cost: dict) -> None:
     table.add_column(f"over {config['ppo']['updates']:,} updates", justify="right")
     for key, value in cost.items():
         table.add_row(key, f"{value:,.0f}", f"{value * config['ppo']['updates']:,.0f}")
+    stdout.print(table)
+    table = Table(title=f"device memory, estimated from shapes ({config['seeds']} seed(s) on one device; the "
+                        f"training state is held twice while a phase runs)", header_style="bold")
+    table.add_column("part")
+    table.add_column("MiB", justify="right")
+    for key, label in MEMORY_ROWS.items():
+        table.add_row(label, f"{device_memory[key] / 2**20:,.1f}")
     stdout.print(table)
