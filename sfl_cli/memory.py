@@ -26,8 +26,9 @@ import math
 import jax
 import numpy as np
 
-from sfl_cli import rollout
+from sfl_cli import rollout, train
 from sfl_cli.agents import ppo
+
 
 def nbytes(tree) -> int:
     """Bytes of the arrays (or shapes) of a pytree."""
@@ -51,7 +52,7 @@ def _update(trainer, seed) -> dict:
     settings = trainer.config["ppo"]
     begun = jax.eval_shape(trainer._begin_one, seed)
     collected = jax.eval_shape(trainer._collect_chunk, seed.train_state, begun["start"], begun["keys"])
-    transitions, advantages, targets = collected["batch"]
+    _, advantages, targets = collected["batch"]
     buffer = nbytes((collected["trajectory"], advantages, targets))
     if trainer.chunks > 1:
         kept = rollout.outcomes_only(collected["trajectory"])
@@ -80,8 +81,13 @@ def _score_collection(trainer, seed) -> int:
     batch = min(settings["score_batch"], settings["num_levels"])
     candidates = jax.eval_shape(lambda key: trainer.curriculum.sample_levels(key, settings["num_levels"]), key)
     chunk = _shapes(candidates, batch)
-    stats = jax.eval_shape(lambda p, levels: trainer.rollout_stats(p, key, levels, 1, settings["max_episodes"]),
-                           params, chunk)
+
+    def chunk_stats(params, levels):  # what `evaluate` keeps of each level (the shapes do not depend on the steps)
+        if trainer.curriculum.regret:
+            return trainer.rollout_stats(params, key, levels, 1, settings["max_episodes"])
+        return trainer.outcomes(params, key, levels, 1, settings["max_episodes"])[:2]
+
+    stats = jax.eval_shape(chunk_stats, params, chunk)
     total = nbytes(candidates) + nbytes(stats) * (settings["num_levels"] // batch)
     total += _episodes_state(trainer.env, trainer.env_params, trainer.initial_hidden, trainer.num_agents, chunk)
     if trainer.curriculum.regret:
@@ -120,8 +126,6 @@ def estimate(config: dict) -> dict:
     counts); the update's parts (rollout_states, rollout_buffer, ppo_step) and their sum (update);
     score_collection; evaluation; and total = 2 × training_state + the largest of update,
     score_collection and evaluation."""
-    from sfl_cli import train
-
     trainer = train.trainer_for(config)
     seed = jax.eval_shape(trainer._init_one, jax.random.PRNGKey(0))
     seeds = config["seeds"]
