@@ -55,6 +55,18 @@ def test_resumed_counters_continue_and_budgets_count_no_compilation(tmp_path):
     assert [row["wall_seconds"] for row in parts] == sorted(row["wall_seconds"] for row in parts)
 
 
+def test_a_restored_ledger_counts_on():
+    """A checkpoint's counters come back as read-only arrays; the restored ledger's evaluations still add up."""
+    from flax import serialization
+
+    from sfl_cli import ledger
+
+    saved = serialization.msgpack_restore(serialization.msgpack_serialize(ledger.Ledger(2, 32, 0, [3, 4]).saved()))
+    restored = ledger.Ledger.restore(saved, 2, 1, 32, 0, 0)
+    restored.eval_env_steps += np.array([10, 20])
+    assert [restored.counters(i)["total_env_steps"] for i in (0, 1)] == [32 + 13, 32 + 24]
+
+
 def train_tiny_once(run_dir, config):
     runs.create(run_dir, config)
     train.run(config, run_dir, log=lambda text: None)
