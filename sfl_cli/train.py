@@ -546,7 +546,7 @@ def trainer_for(config: dict) -> Trainer:
     the host-side `run` settings are not part of the program."""
     import json
 
-    compiled = {k: v for k, v in config.items() if k not in ("seed", "seeds", "run", "history")}
+    compiled = {k: v for k, v in config.items() if k not in ("seed", "seeds", "run", "history", "trackers")}
     compiled["shard_envs"] = env_batch_sharding(config) is not None
     compiled["eval"] = {k: v for k, v in config["eval"].items() if k != "every"}
     compiled["probe"] = {k: v for k, v in config.get("probe", {}).items() if k != "every"}
@@ -568,10 +568,11 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     `run.time_budget` counts `wall_seconds`, `run.step_budget` the largest seed's `total_env_steps`.
 
     `on_update(update, total, row)` is called after every update (progress bars); `log(text)` gets
-    the few lines worth telling a person (time estimate, checkpoints)."""
+    the few lines worth telling a person (time estimate, checkpoints). The trackers of config["trackers"]
+    (`trackers.settings`; absent: none) get every seed's row of every update as it is made."""
     import time
 
-    from sfl_cli import runs
+    from sfl_cli import runs, trackers
 
     run_dir = Path(run_dir)
     trainer = trainer_for(config)
@@ -595,6 +596,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     probe_every = config.get("probe", {}).get("every") or 0
     status = {"updates_done": update, "updates_total": total, "state": "running",
               "devices": [str(device) for device in jax.devices()], "sharding": sharding_mode(config)}
+    tracking = trackers.open_runs(config.get("trackers") if distributed.is_writer() else None, config, run_dir, seeds)
 
     def save(state_name: str):
         ledger.tick()
@@ -651,6 +653,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                 row["test_return"] = float(test_return[index].mean())
                 row.update({f"test_success/{name}": float(v) for name, v in zip(trainer.test_set.names, test[index])})
             rows.append(row)
+        tracking.log_rows(rows[-len(seeds):])
         update += 1
         if update == 2 and config["preset"] != "cpu" and jax.default_backend() == "cpu":
             per_update = timings["time_update"] + (timings["time_refresh"] / every if every else 0)
@@ -667,6 +670,7 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                  else f"{ledger.largest()['total_env_steps']:,} env steps")
         log(f"budget reached ({spent}) after {update} of {total} updates; continue with --resume")
     save("finished" if finished else "stopped")
+    tracking.close()
     host_curricula = distributed.to_host(states.curriculum)
     for index, seed in enumerate(seeds if distributed.is_writer() else []):
         buffer = trainer.curriculum.buffer(jax.tree.map(lambda x: x[index], host_curricula))

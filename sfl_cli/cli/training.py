@@ -11,6 +11,12 @@ from rich.progress import BarColumn, TextColumn
 from sfl_cli.cli.common import app, parse_sets, print_json, print_run, progress_bar, stderr
 from sfl_cli.errors import SflError
 
+TRACKERS_HELP = ("one tracker run per seed (repeatable): wandb (offline unless WANDB_MODE is set, `wandb sync` uploads "
+                 "it; files in RUN/wandb) or tensorboard (RUN/tensorboard/seed-S). Needs its extra: pip install "
+                 "\"sfl-cli[wandb]\" or \"sfl-cli[tensorboard]\".")
+PROJECT_HELP = "wandb project (default sfl)."
+GROUP_HELP = "wandb group of the seeds' runs (default the run directory's name; each seed's run is RUN/seed-S)."
+
 
 RUN_DEFINING = {"--env": "env", "--method": "method", "--score": "score", "--preset": "preset", "--seeds": "seeds",
                 "--seed": "seed", "--config": "config_file", "--set": "sets"}
@@ -57,6 +63,11 @@ def train(
                                  "scoring and at most eval, averaged over their periods); write and compile nothing."),
     as_json: bool = typer.Option(False, "--json", help="Print the final status as JSON on stdout (with --dry-run: "
                                  "{config, cost_per_update})."),
+    log: List[str] = typer.Option([], "--log", metavar="TRACKER", help="Log every metrics row to a tracker, " +
+                                  TRACKERS_HELP + " Recorded in the run's config: --resume logs on to the same "
+                                  "trackers (and refuses --log; replay a run into another tracker with `sfl export`)."),
+    log_project: Optional[str] = typer.Option(None, "--log-project", help=PROJECT_HELP),
+    log_group: Optional[str] = typer.Option(None, "--log-group", help=GROUP_HELP),
     multi_host: bool = typer.Option(False, "--distributed", help="Join a multi-host run (jax.distributed): run the "
                                     "same command on every host, with --out on a shared filesystem. The coordinator "
                                     "is found on SLURM, Open MPI, Kubernetes and Cloud TPU; elsewhere set "
@@ -66,7 +77,7 @@ def train(
     import time
 
     from sfl_cli import config as configuration
-    from sfl_cli import distributed, runs
+    from sfl_cli import distributed, runs, trackers
     from sfl_cli import train as training
 
     if step_budget is not None and not (step_budget >= 1 and float(step_budget).is_integer()):
@@ -77,6 +88,11 @@ def train(
             raise SflError("--distributed needs --out DIR (or --resume DIR) on a filesystem every host shares")
         distributed.initialize()
     if resume is not None:
+        tracker_options = {"--log": log or None, "--log-project": log_project, "--log-group": log_group}
+        changed = [option for option, value in tracker_options.items() if value is not None]
+        if changed:
+            raise SflError(f"--resume logs on to the trackers {resume} was started with; {changed[0]} cannot change "
+                           f"them (replay the run into another tracker with `sfl export {resume} --to TRACKER`)")
         given = {"--env": env, "--method": method, "--score": score, "--preset": preset, "--seeds": seeds,
                  "--seed": seed, "--config": config_file, "--set": sets or None, "--out": out}
         refused = [option for option, value in given.items() if value is not None]
@@ -84,6 +100,7 @@ def train(
             raise SflError(f"--resume continues {resume} as it was configured; {refused[0]} would change what the run "
                            f"is (only --updates, --time-budget and --step-budget may change); start a new run instead")
         config = training.resume_config(resume, updates, time_budget, step_budget)
+        trackers.require(config.get("trackers", {}).get("backends", []))
         run_dir = resume
     else:
         if env is None:
@@ -101,6 +118,10 @@ def train(
         if step_budget is not None:
             overrides["run.step_budget"] = str(step_budget)
         config = configuration.resolve(env, method, preset or "paper", config_file, overrides)
+        if log:
+            config["trackers"] = trackers.settings(log, log_project, log_group)
+        elif log_project is not None or log_group is not None:
+            raise SflError("--log-project and --log-group name where --log wandb goes; add --log wandb")
         run_dir = out or Path("runs") / f"{env}-{method}-{time.strftime('%Y%m%d-%H%M%S')}"
     if dry_run:
         cost = training.cost_per_update(config)
@@ -115,8 +136,10 @@ def train(
     elif resume is None and distributed.is_writer():
         runs.create(run_dir, config)
     config.pop("versions", None)
+    backends = config.get("trackers", {}).get("backends")
+    logging = f", logging to {' and '.join(backends)}" if backends else ""
     stderr.print(f"training {config['env']['name']} with {config['method']} ({config['preset']} preset, "
-                 f"{config['seeds']} seed(s)) into {run_dir}; compiling ...", highlight=False)
+                 f"{config['seeds']} seed(s)) into {run_dir}{logging}; compiling ...", highlight=False)
     with progress_bar(TextColumn("update {task.completed}/{task.total}"), BarColumn(),
                       TextColumn("{task.fields[info]}")) as progress:
         task = progress.add_task("train", total=config["ppo"]["updates"], info="")
@@ -154,3 +177,30 @@ def print_dry_run(run_dir: str, config: dict, cost: dict) -> None:
     for key, value in cost.items():
         table.add_row(key, f"{value:,.0f}", f"{value * config['ppo']['updates']:,.0f}")
     stdout.print(table)
+
+
+@app.command()
+def export(
+    run_dir: Path = typer.Argument(..., help="Run directory written by `sfl train` (finished or stopped)."),
+    to: List[str] = typer.Option(..., "--to", metavar="TRACKER", help="Tracker to replay metrics.parquet into, " +
+                                 TRACKERS_HELP),
+    log_project: Optional[str] = typer.Option(None, "--log-project", help=PROJECT_HELP),
+    log_group: Optional[str] = typer.Option(None, "--log-group", help=GROUP_HELP),
+    out: Optional[Path] = typer.Option(None, "--out", help="Where the tracker files go: OUT/tensorboard/seed-S and "
+                                       "OUT/wandb (default the run directory; a TensorBoard directory that already "
+                                       "holds event files is refused)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary (run, to, seeds, rows, test_levels, root) "
+                                 "as JSON on stdout."),
+):
+    """Replay a run's metrics (every row, x = total_env_steps, and the test-set success per level) into W&B or
+    TensorBoard."""
+    from sfl_cli import trackers
+
+    summary = trackers.export(run_dir, trackers.settings(to, log_project, log_group), out)
+    if as_json:
+        print_json(summary)
+    else:
+        from sfl_cli.cli.common import stdout
+
+        stdout.print(f"exported {summary['rows']} rows of seeds {', '.join(map(str, summary['seeds']))} from "
+                     f"{summary['run']} to {' and '.join(summary['to'])} under {summary['root']}", highlight=False)
