@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 REPLAY, RESET = "replay", "reset"
@@ -87,6 +88,87 @@ def _restart_done(env, params, key, done, obs, carry: EnvCarry, restart: str, re
 
     _, obs, carry = jax.lax.while_loop(lambda loop: loop[0] * chunk < count, restart_chunk, (jnp.int32(0), obs, carry))
     return obs, carry
+
+
+# --- episode bookkeeping ---------------------------------------------------------------------------
+# Every count of episodes, returns and successes (training metrics, level scores, evaluation) is this tally,
+# fed one step at a time (`tally_step`, inside a rollout's own loop) or over a stored trajectory
+# (`tally_episodes`).
+
+
+@struct.dataclass
+class EpisodeTally:
+    """Running totals over the episodes a batch of environments completes ([B] leading, or none under `vmap`).
+    A reward may carry trailing axes (per agent [B, A], or none for a team reward); totals take its shape."""
+
+    running: jax.Array  # return of the episode in progress
+    completed: jax.Array  # int32 [B]: counted episodes (completed, within the cap)
+    successes: jax.Array  # int32 [B, A]: counted episodes in which the agent reached its goal
+    total_return: jax.Array  # summed return of the counted episodes
+    max_return: jax.Array  # highest return of a counted episode (-inf before one)
+    step_sums: tuple = ()  # weighted sums over the episode in progress of each per-step quantity
+    step_weights: jax.Array = None  # ... and of the weights (the agent's active steps)
+    step_means: tuple = ()  # summed over counted episodes: each quantity's weighted mean over the episode
+
+
+def tally_start(reward_shape, success_shape, quantity_shapes=()) -> EpisodeTally:
+    """An empty tally for one step's reward shape ([B] or [B, A]), success [B, A] and per-step quantities."""
+    zeros = lambda shape: jnp.zeros(shape, jnp.float32)
+    return EpisodeTally(running=zeros(reward_shape), completed=jnp.zeros(success_shape[:-1], jnp.int32),
+                        successes=jnp.zeros(success_shape, jnp.int32), total_return=zeros(reward_shape),
+                        max_return=jnp.full(reward_shape, -jnp.inf),
+                        step_sums=tuple(zeros(shape) for shape in quantity_shapes),
+                        step_weights=zeros(quantity_shapes[0]) if quantity_shapes else None,
+                        step_means=tuple(zeros(shape) for shape in quantity_shapes))
+
+
+def tally_step(tally: EpisodeTally, reward, done, success, max_episodes=None, step_quantities=(), weights=None):
+    """Add one step: `reward`, `done` (the episode ended at this step; `success` [B, A] is read there), and
+    optional per-step quantities averaged over each episode's steps weighted by `weights` (e.g. value and
+    advantage over the agent's active steps). An ended episode is counted while fewer than `max_episodes`
+    are (None: every one); every ended episode restarts the running sums. -> (tally, counted [B]: this step
+    ended a counted episode, episode_return: its return, 0 where none was counted)."""
+    counted = done if max_episodes is None else done & (tally.completed < max_episodes)
+    trailing = lambda mask, x: mask.reshape(mask.shape + (1,) * (jnp.ndim(x) - mask.ndim))
+    ended = lambda x: trailing(counted, x)
+    restart = lambda x: jnp.where(trailing(done, x), 0.0, x)
+    running = tally.running + reward
+    episode_return = jnp.where(ended(running), running, 0.0)
+    step_sums, step_weights, step_means = tally.step_sums, tally.step_weights, tally.step_means
+    if step_quantities:
+        step_sums = tuple(total + weights * quantity for total, quantity in zip(step_sums, step_quantities))
+        step_weights = step_weights + weights
+        step_means = tuple(total + jnp.where(ended(sums), sums / jnp.maximum(step_weights, 1), 0.0)
+                           for total, sums in zip(step_means, step_sums))
+        step_sums, step_weights = tuple(restart(sums) for sums in step_sums), restart(step_weights)
+    tally = EpisodeTally(
+        running=restart(running), completed=tally.completed + counted,
+        successes=tally.successes + (ended(success) & success), total_return=tally.total_return + episode_return,
+        max_return=jnp.where(ended(running), jnp.maximum(tally.max_return, running), tally.max_return),
+        step_sums=step_sums, step_weights=step_weights, step_means=step_means)
+    return tally, counted, episode_return
+
+
+def tally_episodes(rewards, dones, success, max_episodes=None, step_quantities=(), weights=None):
+    """`tally_step` over a time-major trajectory (rewards [T, B, ...], dones [T, B], success [T, B, A],
+    step quantities and weights [T, B, A]) -> (EpisodeTally, counted [T, B], episode_returns [T, B, ...])."""
+
+    def one_step(tally, step):
+        reward, done, won, step_weights, quantities = step
+        tally, counted, episode_return = tally_step(tally, reward, done, won, max_episodes, quantities, step_weights)
+        return tally, (counted, episode_return)
+
+    start = tally_start(rewards.shape[1:], success.shape[1:], [quantity.shape[1:] for quantity in step_quantities])
+    tally, (counted, episode_returns) = jax.lax.scan(one_step, start,
+                                                     (rewards, dones, success, weights, tuple(step_quantities)))
+    return tally, counted, episode_returns
+
+
+def success_rate(successes, episodes, empty=0.0):
+    """successes / episodes, `empty` where there is no episode. Numpy counts give float64 (a rate k/n is then
+    the correctly rounded k/n, so it falls in the bin whose edge it is); jax counts give float32."""
+    xp = jnp if isinstance(successes, jax.Array) or isinstance(episodes, jax.Array) else np
+    return xp.where(episodes > 0, successes / xp.maximum(episodes, 1), empty)
 
 
 # --- rolling out a policy ------------------------------------------------------------------------
@@ -198,22 +280,16 @@ def episode_outcomes(env, params, policy, net_params, key, levels, initial_hidde
     key_begin, key_run = jax.random.split(key)
     rollout = begin(env, params, key_begin, levels, initial_hidden, num_agents)
     batch = rollout.resets.shape[0]
-    zeros = (jnp.zeros((batch, num_agents), jnp.int32), jnp.zeros(batch, jnp.int32),
-             jnp.zeros(batch, jnp.float32), jnp.zeros(batch, jnp.float32))
+    start = tally_start((batch,), (batch, num_agents))
 
     def one_step(loop, key):
-        rollout, (successes, completed, running_return, total_return) = loop
+        rollout, tally = loop
         rollout, record = advance(env, params, policy, net_params, key, rollout, REPLAY)
-        done = record.dones
-        counts = done & (completed < max_episodes)
-        running_return = running_return + record.rewards.mean(axis=-1)
-        totals = (successes + (counts[:, None] & record.success), completed + counts,
-                  jnp.where(done, 0.0, running_return), total_return + jnp.where(counts, running_return, 0.0))
-        return (rollout, totals), None
+        tally, _, _ = tally_step(tally, record.rewards.mean(axis=-1), record.dones, record.success, max_episodes)
+        return (rollout, tally), None
 
-    (_, (successes, completed, _, total_return)), _ = jax.lax.scan(one_step, (rollout, zeros),
-                                                                   jax.random.split(key_run, num_steps))
-    return successes, completed, total_return / jnp.maximum(completed, 1)
+    (_, tally), _ = jax.lax.scan(one_step, (rollout, start), jax.random.split(key_run, num_steps))
+    return tally.successes, tally.completed, tally.total_return / jnp.maximum(tally.completed, 1)
 
 
 # --- evaluation: one episode per environment, run to completion ------------------------------------
@@ -233,30 +309,30 @@ def complete_episodes(env, params, policy, net_params, keys, levels, initial_hid
         obs, state = env.reset_to_level(key_reset, level, params)
         return key_steps, obs, state
 
-    def step_one(t, key, level, state, obs, hidden, ended, arrived, total):
+    def step_one(t, key, level, state, obs, hidden, tally):
         key_policy, key_env = jax.random.split(jax.random.fold_in(key, t))
         batch_of_one = lambda tree: jax.tree.map(lambda x: x[None], tree)
         hidden, action, _, _ = policy(net_params, hidden, batch_of_one(obs), jnp.full((1,), t == 0), key_policy)
         obs, state, reward, done, info = env.step(key_env, state, jax.tree.map(lambda x: x[0], action), params)
         agents = jnp.arange(num_agents) < env.active_agents(level)
-        reached = info["success"].reshape(-1) & agents
-        total = total + jnp.where(ended, 0.0, jnp.sum(jnp.where(agents, reward.reshape(-1), 0.0)) / jnp.sum(agents))
-        arrived = jnp.where(done & ~ended, reached, arrived)
-        return state, obs, hidden, ended | done, arrived, total
+        team_reward = jnp.sum(jnp.where(agents, reward.reshape(-1), 0.0)) / jnp.sum(agents)
+        tally, _, _ = tally_step(tally, team_reward, done, info["success"].reshape(-1) & agents, max_episodes=1)
+        return state, obs, hidden, tally
 
     keys, obs, state = jax.vmap(start_one)(keys, levels)
     batch = keys.shape[0]
     hidden = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), initial_hidden(1))
-    step_all = jax.vmap(step_one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, 0))
+    step_all = jax.vmap(step_one, in_axes=(None, 0, 0, 0, 0, 0, 0))
 
     def body(loop):
-        t, state, obs, hidden, ended, arrived, total = loop
-        return (t + 1, *step_all(t, keys, levels, state, obs, hidden, ended, arrived, total))
+        t, state, obs, hidden, tally = loop
+        return (t + 1, *step_all(t, keys, levels, state, obs, hidden, tally))
 
-    loop = (jnp.int32(0), state, obs, hidden, jnp.zeros(batch, bool), jnp.zeros((batch, num_agents), bool),
-            jnp.zeros(batch, jnp.float32))
-    steps, _, _, _, _, arrived, total = jax.lax.while_loop(
-        lambda loop: (loop[0] < max_steps) & ~jnp.all(loop[4]), body, loop)
+    running = lambda loop: (loop[0] < max_steps) & ~jnp.all(loop[4].completed > 0)
+    steps, _, _, _, tally = jax.lax.while_loop(running, body, (jnp.int32(0), state, obs, hidden,
+                                                               tally_start((batch,), (batch, num_agents))))
+    arrived = tally.successes > 0
+    total = jnp.where(tally.completed > 0, tally.total_return, tally.running)  # an episode cut at max_steps: so far
     active = jax.vmap(lambda level: jnp.sum(jnp.arange(num_agents) < env.active_agents(level)))(levels)
     return (arrived if per_agent else jnp.sum(arrived, axis=-1, dtype=jnp.int32)), active, total, steps
 
@@ -289,24 +365,24 @@ def complete_trials(env, params, policy, net_params, keys, levels, initial_hidde
     step_all = jax.vmap(step_one, in_axes=(None, 0, 0, 0, 0))
 
     def body(loop):
-        t, carry, seen, hidden, starting, count, success, returns, running = loop
-        env_obs, carry = _restart_done(env, params, None, starting, seen.obs, carry, REPLAY, episode_keys(count))
+        t, carry, seen, hidden, starting, tally, success, returns = loop
+        env_obs, carry = _restart_done(env, params, None, starting, seen.obs, carry, REPLAY,
+                                       episode_keys(tally.completed))
         state, env_obs, hidden, action, reward, done, won = step_all(t, step_base, carry.state,
                                                                      seen.replace(obs=env_obs), hidden)
-        ended = done & (count < episodes)
-        running = running + reward
-        slot = ended[:, None] & (jnp.arange(episodes) == count[:, None])
-        success, returns = success | (slot & won[:, None]), jnp.where(slot, running[:, None], returns)
-        count = count + ended
+        slot = jnp.arange(episodes) == tally.completed[:, None]  # the episode of the trial being played
+        tally, ended, episode_return = tally_step(tally, reward, done, won[:, None], episodes)
+        slot = ended[:, None] & slot
+        success, returns = success | (slot & won[:, None]), jnp.where(slot, episode_return[:, None], returns)
         seen = TrialObs(obs=env_obs, prev_action=action, prev_reward=reward)
-        return (t + 1, carry.replace(state=state), seen, hidden, ended & (count < episodes), count, success, returns,
-                jnp.where(done, 0.0, running))
+        return (t + 1, carry.replace(state=state), seen, hidden, ended & (tally.completed < episodes), tally, success,
+                returns)
 
     loop = (jnp.int32(0), EnvCarry(state=state, level=levels), policy_obs(env, obs), hidden, jnp.ones(batch, bool),
-            jnp.zeros(batch, jnp.int32), jnp.zeros((batch, episodes), bool), jnp.zeros((batch, episodes), jnp.float32),
-            jnp.zeros(batch, jnp.float32))
-    steps, _, _, _, _, _, success, returns, _ = jax.lax.while_loop(
-        lambda loop: (loop[0] < episodes * max_steps) & jnp.any(loop[5] < episodes), body, loop)
+            tally_start((batch,), (batch, 1)), jnp.zeros((batch, episodes), bool),
+            jnp.zeros((batch, episodes), jnp.float32))
+    steps, _, _, _, _, _, success, returns = jax.lax.while_loop(
+        lambda loop: (loop[0] < episodes * max_steps) & jnp.any(loop[5].completed < episodes), body, loop)
     return success, returns, steps
 
 

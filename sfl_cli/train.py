@@ -270,19 +270,12 @@ class Trainer:
         trained on are like: their learnability under the current policy, and the mean of each of the env's
         level metrics (walls and shortest path; XLand: rules, chain depth, ...) over the levels where it is
         defined (not negative: -1 is "no path")."""
-        team_reward = trajectory.rewards.mean(axis=-1)
-
-        def episode_return(running, step):
-            reward, done = step
-            running = running + reward
-            return jnp.where(done, 0.0, running), jnp.where(done, running, 0.0)
-
-        _, returns = jax.lax.scan(episode_return, jnp.zeros_like(team_reward[0]), (team_reward, trajectory.dones))
-        dones = trajectory.dones
-        completed = jnp.sum(dones)
-        episode_success = jnp.where(dones, trajectory.success.mean(axis=-1), 0.0)
-        per_level = jnp.sum(episode_success, axis=0) / jnp.maximum(jnp.sum(dones, axis=0), 1)
-        seen = jnp.sum(dones, axis=0) > 0
+        tally, ended, returns = rollout.tally_episodes(trajectory.rewards.mean(axis=-1), trajectory.dones,
+                                                       trajectory.success)
+        completed = jnp.sum(tally.completed)
+        episode_success = jnp.where(ended, trajectory.success.mean(axis=-1), 0.0)  # the fraction of agents
+        per_level = rollout.success_rate(jnp.sum(episode_success, axis=0), tally.completed)
+        seen = tally.completed > 0
         level_learnability = jnp.where(seen, scores.learnability(per_level), jnp.nan)
         described = jax.vmap(lambda level: self.env.level_metrics(level, self.env_params))(levels)
         solvable = jax.vmap(lambda level: self.env.is_solvable(level, self.env_params))(levels)
@@ -294,7 +287,7 @@ class Trainer:
         return {
             "episodes": completed,
             "mean_return": jnp.sum(returns) / jnp.maximum(completed, 1),
-            "success_rate": jnp.sum(episode_success) / jnp.maximum(completed, 1),
+            "success_rate": rollout.success_rate(jnp.sum(episode_success), completed),
             "levels_learnability_mean": jnp.nanmean(level_learnability),
             "levels_learnability_median": jnp.nanmedian(level_learnability),
             "levels_success_mean": jnp.nanmean(jnp.where(seen, per_level, jnp.nan)),
@@ -318,9 +311,8 @@ class Trainer:
         final, trajectory = rollout.collect(self.env, self.env_params, self.policy, params, key_run, start, num_steps,
                                             keep=rollout.outcomes_only)
         _, advantages, _ = self._advantages(params, final, trajectory, jax.random.fold_in(key_run, num_steps))
-        counted = trajectory.dones & (jnp.cumsum(trajectory.dones, axis=0) <= max_episodes)
-        return scores.episode_stats(trajectory.values, advantages, trajectory.rewards, counted, trajectory.masks,
-                                    trajectory.success)
+        return scores.episode_stats(trajectory.values, advantages, trajectory.rewards, trajectory.dones,
+                                    trajectory.masks, trajectory.success, max_episodes)
 
     def _refresh_one(self, state: SeedState):
         if self.curriculum.refresh_every is None:

@@ -54,8 +54,7 @@ def success_rates(successes, completed) -> np.ndarray:
     """Level success rates (mean over agents) from counts [N, A] and [N], in float64 so that a rate k/n on a
     bin edge falls in the bin that edge closes; NaN on a level without a completed episode."""
     successes, completed = np.asarray(successes, np.int64), np.asarray(completed, np.int64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(completed > 0, successes.sum(axis=-1) / (successes.shape[-1] * completed), np.nan)
+    return rollout.success_rate(successes.sum(axis=-1), successes.shape[-1] * completed, np.nan)
 
 
 def bin_index(success_rate, num_bins: int) -> np.ndarray:

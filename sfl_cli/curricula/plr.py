@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from sfl_cli import rollout
 from sfl_cli.curricula import buffer as level_buffer, scores
 from sfl_cli.curricula.base import Curriculum
 
@@ -67,7 +68,7 @@ class PLR(Curriculum):
         stored = state.buffer
         replay = state.kind == REPLAY
         seen = stats.completed > 0
-        rate = stats.successes / jnp.maximum(stats.completed, 1)[:, None]
+        rate = rollout.success_rate(stats.successes, stats.completed[:, None])
         # R_max of a replayed slot: the highest return ever seen there (a slot drawn twice gets both rollouts').
         raised = stored.extras["max_return"].at[state.slots].max(stats.max_return)
         max_return = jnp.where(replay, raised[state.slots], stats.max_return)

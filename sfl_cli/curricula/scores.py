@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from sfl_cli import rollout
 from sfl_cli.errors import SflError
 
 
@@ -60,7 +61,7 @@ def level_scores(score_fn, successes, completed):
 
     The rate is 0 (score 0) on levels without a completed episode."""
     completed = completed[:, None]
-    rate = jnp.where(completed > 0, successes / jnp.maximum(completed, 1), 0.0)
+    rate = rollout.success_rate(successes, completed)
     per_agent = jnp.where(completed > 0, score_fn(rate), 0.0)
     return jnp.sum(per_agent, axis=-1), rate
 
@@ -82,37 +83,18 @@ class EpisodeStats:
     max_return: jax.Array = None  # [B, A] highest episodic return (-inf without a completed episode)
 
 
-def episode_stats(values, advantages, rewards, dones, masks, success) -> EpisodeStats:
+def episode_stats(values, advantages, rewards, dones, masks, success, max_episodes=None) -> EpisodeStats:
     """values, advantages, rewards, masks, success: time-major [T, B, A]; dones [T, B] (the episode
-    ended at this step; success is read there)."""
-    masks = masks.astype(jnp.float32)
-    batch_agents = values.shape[1:]
-    zeros = jnp.zeros(batch_agents, jnp.float32)
-
-    def step(carry, x):
-        running, totals = carry
-        value, advantage, reward, done, mask, won = x
-        running = jax.tree.map(jnp.add, running, (mask * jnp.maximum(advantage, 0), mask * jnp.abs(advantage),
-                                                  mask * value, mask, reward))
-        positive, absolute, value_sum, steps, episode_return = running
-        per_step = lambda total: total / jnp.maximum(steps, 1)
-        ended = done[:, None]
-        add = lambda total, new: total + jnp.where(ended, new, 0.0)
-        completed, successes, tot_positive, tot_absolute, tot_value, tot_return, best = totals
-        totals = (completed + done, successes + (ended & won), add(tot_positive, per_step(positive)),
-                  add(tot_absolute, per_step(absolute)), add(tot_value, per_step(value_sum)),
-                  add(tot_return, episode_return), jnp.where(ended, jnp.maximum(best, episode_return), best))
-        running = jax.tree.map(lambda r: jnp.where(ended, 0.0, r), running)
-        return (running, totals), None
-
-    totals = (jnp.zeros(batch_agents[:1], jnp.int32), jnp.zeros(batch_agents, jnp.int32), zeros, zeros, zeros, zeros,
-              jnp.full(batch_agents, -jnp.inf))
-    (_, totals), _ = jax.lax.scan(step, ((zeros,) * 5, totals), (values, advantages, rewards, dones, masks, success))
-    completed, successes, positive, absolute, value, episode_return, best = totals
-    per_episode = lambda total: total / jnp.maximum(completed, 1)[:, None]
-    return EpisodeStats(completed=completed, successes=successes, positive_advantage=per_episode(positive),
+    ended at this step; success is read there). Only the first `max_episodes` completed episodes of each env
+    count (None: all)."""
+    tally, _, _ = rollout.tally_episodes(rewards, dones, success, max_episodes,
+                                         (jnp.maximum(advantages, 0), jnp.abs(advantages), values),
+                                         masks.astype(jnp.float32))
+    positive, absolute, value = tally.step_means
+    per_episode = lambda total: total / jnp.maximum(tally.completed, 1)[:, None]
+    return EpisodeStats(completed=tally.completed, successes=tally.successes, positive_advantage=per_episode(positive),
                         absolute_advantage=per_episode(absolute), value=per_episode(value),
-                        mean_return=per_episode(episode_return), max_return=best)
+                        mean_return=per_episode(tally.total_return), max_return=tally.max_return)
 
 
 def _scored(stats: EpisodeStats, per_agent):

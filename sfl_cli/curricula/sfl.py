@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from sfl_cli import rollout
 from sfl_cli.curricula import scores
 from sfl_cli.curricula.base import Curriculum
 
@@ -63,7 +64,7 @@ class SFL(Curriculum):
         stats = evaluate(candidates, key_eval, self.regret)
         if self.regret:  # MaxMC's R_max of a fresh level: the highest return of its own scoring rollout
             values = scores.from_stats(self.score_name, stats, stats.max_return)
-            rate = stats.successes / jnp.maximum(stats.completed, 1)[:, None]
+            rate = rollout.success_rate(stats.successes, stats.completed[:, None])
         else:
             values, rate = scores.level_scores(self.score_fn, stats.successes, stats.completed)
         top = select_top(values, self.settings["buffer_size"])

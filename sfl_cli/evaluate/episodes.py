@@ -85,7 +85,7 @@ def evaluate_levels(module, net_params, env_name: str, env_params, levels, level
         chunk = jax.tree.map(lambda x, rows=rows: np.asarray(x)[rows], levels)
         arrived, active, chunk_returns = jax.device_get(run(net_params, key, chunk, level_ids[rows]))
         real = min(start + size, count) - start
-        success[start:start + real] = (arrived / active[:, None]).mean(axis=1)[:real]
+        success[start:start + real] = rollout.success_rate(arrived, active[:, None]).mean(axis=1)[:real]
         returns[start:start + real] = chunk_returns.astype(np.float64).mean(axis=1)[:real]
         if on_chunk is not None:
             on_chunk(start + real)
