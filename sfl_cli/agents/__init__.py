@@ -9,7 +9,7 @@ from sfl_cli.agents.networks import (
     flops_per_step,
     make_network,
 )
-from sfl_cli.agents.ppo import PPOConfig, Transition, gae, loss_fn, make_optimizer, update
+from sfl_cli.agents.ppo import Transition, gae, loss_fn, make_optimizer, update
 
 __all__ = [
     "NETWORK_PRESETS",
@@ -17,7 +17,6 @@ __all__ = [
     "DiagGaussian",
     "JaxNavActorCritic",
     "MinigridActorCritic",
-    "PPOConfig",
     "Transition",
     "XLandActorCritic",
     "flops_per_step",

@@ -7,7 +7,6 @@ over each sequence from the hidden state it had at the start of the rollout.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import jax
@@ -29,23 +28,6 @@ class Transition:
     done: jax.Array  # bool [T, B]: the actor's episode ended at this step (no bootstrap past it)
     reset: jax.Array  # bool [T, B]: `obs` was the first of an episode (the network zeroed its state)
     mask: jax.Array  # [T, B], 1 where the step counts (0 for a robot that already finished)
-
-
-@dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """The published Minigrid/JaxNav settings (SPEC §4) as defaults."""
-
-    epochs: int = 4
-    minibatches: int = 4
-    clip_eps: float = 0.04  # both the policy ratio and the value clip
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    lr: float = 2.5e-4
-    adam_eps: float = 1e-5
-    anneal_lr: bool = True
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
 
 
 def gae(rewards, values, dones, last_value, gamma, lam):
