@@ -23,7 +23,7 @@ import numpy as np
 from sfl_cli import statistics
 from sfl_cli.evaluate import cvar, dominate
 
-ALPHAS = cvar.ALPHAS["minigrid"]  # nine values
+ALPHAS = cvar.default_alphas("minigrid")  # nine values
 
 
 def per_level(seeds: int, levels: int, rng) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ def measure(env_name: str, count: int, episode_count: int, repeats: int) -> dict
     config = configuration.resolve(env_name, "dr", "paper")
     trainer = train.trainer_for(config)
     net_params = jax.tree.map(lambda x: x[0], trainer.init(train.seed_keys(config)).train_state.params)
-    level_set = levelsets.read(levelsets.shipped_path(inputs.SHIPPED_LEVELS[env_name]))
+    level_set = levelsets.read(inputs.shipped_levels(env_name))
     levels = jax.tree.map(lambda x: np.asarray(x)[:count], level_set.levels)
     ids = level_set.column("level_id")[:count]
     key = episodes.pass_key(0, "A")

@@ -5,7 +5,7 @@
 Each method runs `sfl train`'s program (`train.run`, the cpu preset, 1 seed, no test-set evaluation)
 for `--updates` updates in a temporary run directory. Its rate is env steps per second of wall time
 over the updates after the first two (compilation excluded), refreshes included: total env steps /
-total (update + refresh) time. PLR-family cpu presets roll out longer (see config.CPU_PLR), so they
+total (update + refresh) time. PLR-family cpu presets roll out longer (their env's `presets["cpu:plr"]`), so they
 take more steps per update; steps/s is the comparable number. For the PLR family the last column is the
 update time once the buffer is full (the robust methods take no PPO step while it fills).
 """
@@ -19,7 +19,7 @@ import time
 
 import jax
 
-from sfl_cli import config as configuration, runs, train
+from sfl_cli import config as configuration, curricula, runs, train
 
 
 def measure(env: str, method: str, updates: int) -> dict:
@@ -44,7 +44,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="jaxnav")
     parser.add_argument("--updates", type=int, default=30)
-    parser.add_argument("--methods", default=",".join(configuration.METHODS))
+    parser.add_argument("--methods", default=",".join(curricula.names()))
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     results = [measure(args.env, method, args.updates) for method in args.methods.split(",")]

@@ -51,11 +51,11 @@ import jax
 import jax.numpy as jnp
 
 from sfl_cli import config as configuration
-from sfl_cli import train
+from sfl_cli import envs, train
 from sfl_cli.agents import networks
 from sfl_cli.envs.jaxnav.dynamics import obs_size
 
-ENVS = configuration.ENVS
+ENVS = tuple(envs.names())
 DEFAULT_ENVS = ("minigrid", "jaxnav", "jaxnav-multi")  # xland's meta-updates are slow on a CPU: ask for it
 PRESETS = ("paper", "cpu")
 CPU_SCALED = {"num_envs": 32, "num_steps": 64}  # the paper preset's rollout on a CPU
@@ -84,7 +84,7 @@ def matmul_rate(n: int = MATMUL_SIZE, repeats: int = 5, min_time: float = 0.2) -
 def scaled_overrides(env: str, num_envs: int, num_steps: int) -> tuple[dict, float]:
     """Overrides shrinking the paper preset's rollout to num_envs × num_steps and SFL's refresh by the
     same factor (num_levels a multiple of score_batch) -> (overrides, scale)."""
-    published_ppo, published_sfl = configuration.PPO[env], configuration.SFL[env]
+    published_ppo, published_sfl = (envs.env_class(env).defaults[section] for section in ("ppo", "sfl"))
     scale = num_envs * num_steps / (published_ppo["num_envs"] * published_ppo["num_steps"])
     if scale == 1:
         return {}, 1.0
@@ -98,7 +98,7 @@ def scaled_overrides(env: str, num_envs: int, num_steps: int) -> tuple[dict, flo
 
 def published_refresh_ratio(env: str) -> float:
     """num_levels · rollout_steps : T · num_envs · num_steps of the published settings."""
-    ppo, sfl = configuration.PPO[env], configuration.SFL[env]
+    ppo, sfl = (envs.env_class(env).defaults[section] for section in ("ppo", "sfl"))
     return sfl["num_levels"] * sfl["rollout_steps"] / (sfl["refresh_every"] * ppo["num_envs"] * ppo["num_steps"])
 
 
@@ -107,7 +107,7 @@ def configs(env: str, preset: str, num_envs: int | None, num_steps: int | None, 
     overrides, scale = {}, 1.0
     if preset == "paper":
         on_cpu = jax.default_backend() == "cpu"
-        published = configuration.PPO[env]
+        published = envs.env_class(env).defaults["ppo"]
         pick = lambda given, name: (published[name] if given == 0 else given if given is not None
                                     else CPU_SCALED[name] if on_cpu else published[name])
         overrides, scale = scaled_overrides(env, pick(num_envs, "num_envs"), pick(num_steps, "num_steps"))
@@ -289,11 +289,11 @@ def main() -> None:
                 print(json.dumps(row) if args.json else format_row(row, label), flush=True)
             if scale != 1:
                 s = sfl_config["sfl"]
-                published = configuration.SFL[name]
+                published, published_ppo = envs.env_class(name).defaults["sfl"], envs.env_class(name).defaults["ppo"]
                 notes.append(
                     f"{name} {label}: SCALED configuration, not the published one: rollout "
                     f"{dr_config['ppo']['num_envs']}×{dr_config['ppo']['num_steps']} (published "
-                    f"{configuration.PPO[name]['num_envs']}×{configuration.PPO[name]['num_steps']}, scale "
+                    f"{published_ppo['num_envs']}×{published_ppo['num_steps']}, scale "
                     f"1/{1 / scale:g}); SFL num_levels {s['num_levels']} (published {published['num_levels']}), "
                     f"score_batch {s['score_batch']}, buffer_size {s['buffer_size']}, rollout_steps "
                     f"{s['rollout_steps']}, T {s['refresh_every']}; refresh : T updates env steps "

@@ -28,10 +28,7 @@ from sfl_cli import curricula, distributed, envs, levelsets, rollout
 from sfl_cli import ledger as compute
 from sfl_cli.agents import networks, policy, ppo
 from sfl_cli.curricula import scores
-
-TEST_SETS = {"minigrid": ("minigrid_holdout.parquet", None), "jaxnav": ("jaxnav_test_maps.parquet", "single"),
-             "jaxnav-multi": ("jaxnav_test_maps.parquet", "multi")}
-
+from sfl_cli.evaluate import testsets
 
 @struct.dataclass
 class SeedState:
@@ -135,7 +132,7 @@ class Trainer:
         self.update = jax.jit(self._update_all)
         self.refresh = jax.jit(jax.vmap(self._refresh_one))
         self.probe = jax.jit(jax.vmap(self._probe_one, in_axes=(0, 0, None)))
-        self.test_set = load_test_set(self.env.name)
+        self.test_set = testsets.standard(self.env.name)
         if self.test_set is not None:
             self.evaluate_test_set = jax.jit(jax.vmap(self._evaluate_test_set))
 
@@ -260,7 +257,7 @@ class Trainer:
                                      settings["ent_coef"])
         if self.withholds:  # a traced choice per seed (robust methods): keep the old state where False
             restored = jax.tree.map(lambda new, old: jnp.where(gradient, new, old), updated, train_state)
-            if self.anneal_on == "gradient_steps":  # ... but the anneal goes on (see config.PPO)
+            if self.anneal_on == "gradient_steps":  # ... but the anneal goes on (see config.ANNEAL_ON)
                 restored = restored.replace(opt_state=ppo.keep_schedule_count(restored.opt_state, updated.opt_state))
             updated = restored
         return updated, losses
@@ -393,35 +390,6 @@ class Trainer:
         return metrics, steps
 
 
-@struct.dataclass
-class TestSet:
-    names: list = struct.field(pytree_node=False)
-    env: object = struct.field(pytree_node=False)
-    env_params: object = struct.field(pytree_node=False)
-    num_agents: int = struct.field(pytree_node=False)
-    levels: object = None
-
-
-def load_test_set(env_name: str) -> TestSet | None:
-    """The env's hand-designed test levels (Minigrid hold-out mazes; JaxNav's `single` or `multi`)."""
-    if env_name not in TEST_SETS:
-        return None
-    file_name, collection = TEST_SETS[env_name]
-    level_set = levelsets.read(levelsets.shipped_path(file_name))
-    rows = np.arange(len(level_set))
-    if collection is not None:
-        rows = np.array([i for i, c in enumerate(level_set.column("collections")) if collection in list(c)])
-    levels = jax.tree.map(lambda x: np.asarray(x)[rows], level_set.levels)
-    names = [level_set.column("name")[i] for i in rows]
-    env, params = level_set.env, level_set.params
-    if env_name == "jaxnav":  # single-agent maps of the shared file, read as `jaxnav` levels
-        env = envs.make("jaxnav", height=params.height, width=params.width)
-        params = env.default_params
-        levels = env.levels_from_columns(level_set.table.take(rows), params)
-    num_agents = params.num_agents if hasattr(params, "num_agents") else 1
-    return TestSet(names=names, env=env, env_params=params, num_agents=num_agents, levels=levels)
-
-
 def test_set_key(seed):
     """The key of the test-set episodes of training seed `seed` (`sfl eval` and the trainer's `test_success`)."""
     from sfl_cli.evaluate import episodes
@@ -523,7 +491,7 @@ def cost_per_update(config: dict) -> dict:
     every = curriculum.refresh_every
     scoring = curriculum.scoring_env_steps / every if every else 0.0
     evaluation = 0.0
-    test = load_test_set(env.name)
+    test = testsets.standard(env.name)
     if test is not None and config["eval"]["every"]:
         evaluation += len(test.names) * config["eval"]["episodes"] * test.env_params.max_steps / config["eval"]["every"]
     probe = config.get("probe", {})

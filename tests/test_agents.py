@@ -11,8 +11,8 @@ import optax
 import pytest
 from flax.training.train_state import TrainState
 
+from sfl_cli import config as configuration
 from sfl_cli.agents import (
-    NETWORK_PRESETS,
     Categorical,
     DiagGaussian,
     Transition,
@@ -314,7 +314,7 @@ def test_flops_per_step_hand_count():
     assert flops_per_step("jaxnav", **TINY["jaxnav"]) == 2 * 1952
     assert flops_per_step("jaxnav", obs_dim=10, **TINY["jaxnav"]) == 2 * (1952 - 195 * 8)
     for env_name in ["minigrid", "jaxnav", "jaxnav-multi"]:
-        assert flops_per_step(env_name, **NETWORK_PRESETS["cpu"][env_name]) < flops_per_step(env_name)
+        assert flops_per_step(env_name, **configuration.preset(env_name, "dr", "cpu")["network"]) < flops_per_step(env_name)
 
 
 # --- the update --------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sfl_cli import config as configuration, envs, levelsets, runs, train
+from sfl_cli import config as configuration, curricula, envs, levelsets, runs, train
 from sfl_cli.curricula import scores
 from sfl_cli.curricula.accel import ACCEL
 from sfl_cli.curricula.perfect_regret import PerfectRegret
@@ -118,8 +118,8 @@ def test_cli_rejects_bad_plr_settings(run_cli, tmp_path, args, message):
 def test_presets_hold_the_published_and_the_paper_table_settings():
     published = dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_ratio=1.0,
                      prioritization="topk", temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")
-    for env in configuration.ACCEL:
-        for method in configuration.PLR_METHODS:
+    for env in [name for name in envs.names() if "accel" in curricula.supported(envs.env_class(name))]:
+        for method in [name for name in curricula.names() if "plr" in curricula.curriculum_class(name).sections]:
             assert configuration.preset(env, method)["plr"] == published
         assert configuration.preset(env, "accel")["accel"] == {"num_edits": 20}
         cpu = configuration.preset(env, "accel", "cpu")
@@ -134,7 +134,7 @@ def test_presets_hold_the_published_and_the_paper_table_settings():
         table = configuration.preset(env, "accel", "paper-table")
         assert table["plr"]["capacity"] == 8000 and table["plr"]["prioritization"] == "rank" and table["accel"]["num_edits"] == 5
     oracle = configuration.preset("minigrid", "perfect-regret")
-    assert oracle["sfl"] == {**configuration.SFL["minigrid"], "score": "perfect_regret"}
+    assert oracle["sfl"] == {**envs.env_class("minigrid").defaults["sfl"], "score": "perfect_regret"}
 
 
 def test_score_names():

@@ -4,8 +4,19 @@
 
 import pytest
 
-from sfl_cli import config as configuration
+from sfl_cli import config as configuration, curricula, envs
 from sfl_cli.errors import SflError
+
+ALL_METHODS = tuple(curricula.names())
+
+
+def configured_by(section: str) -> tuple:
+    """The methods whose config has `section` (their curriculum's declaration `sections`)."""
+    return tuple(method for method in ALL_METHODS if section in curricula.curriculum_class(method).sections)
+
+
+PLR_METHODS, ACCEL_METHODS = configured_by("plr"), configured_by("accel")
+XLAND_METHODS = envs.env_class("xland").curricula
 
 COLUMNS = ("jaxnav", "jaxnav-multi", "minigrid", "xland")  # JaxNav single-agent, multi-agent, Minigrid, XLand
 _ = None  # a blank cell: the table leaves out a value repeated from the cell to its left
@@ -61,9 +72,9 @@ NOT_SETTINGS = {
 # (conv 16, direction Dense 5, LSTM 256, heads 32), in every preset: test_minigrid_network_is_jaxueds.
 NOT_COVERED = {("PPO", "Fully-connected dimension size", "minigrid"), ("PPO", "Hidden dimension size", "minigrid")}
 
-PPO_ALL = configuration.METHODS
+PPO_ALL = ALL_METHODS
 PLR_ONLY = ("plr", "robust-plr")  # the ACCEL section overrides these rows for ACCEL
-METHODS = {"PPO": PPO_ALL, "PLR": configuration.PLR_METHODS, "ACCEL": configuration.ACCEL_METHODS, "SFL": ("sfl",)}
+METHODS = {"PPO": PPO_ALL, "PLR": PLR_METHODS, "ACCEL": ACCEL_METHODS, "SFL": ("sfl",)}
 ROW_METHODS = {("PLR", row): PLR_ONLY for row in ("Buffer size K", "Prioritisation", "Temperature beta", "k")}
 
 
@@ -139,8 +150,8 @@ def filled(cells):
     return out
 
 
-PAIRS = [(env, method) for env in COLUMNS for method in configuration.METHODS
-         if env != "xland" or method in configuration.XLAND_METHODS]
+PAIRS = [(env, method) for env in COLUMNS for method in ALL_METHODS
+         if env != "xland" or method in XLAND_METHODS]
 
 
 def table_cells(env: str, method: str) -> dict:
@@ -165,7 +176,7 @@ def test_the_transcription_is_whole():
     assert set(rows) == set(READ) | set(NOT_SETTINGS) and not set(READ) & set(NOT_SETTINGS)
     assert all(row[0] is not _ for _s, _p, row in TABLE)
     assert len(PAIRS) == 3 * 7 + 3 and all(len(table_cells(env, method)) >= 16 for env, method in PAIRS)
-    for method in configuration.ACCEL_METHODS:
+    for method in ACCEL_METHODS:
         with pytest.raises(SflError, match="not available for xland"):
             configuration.preset("xland", method, "paper-table")
 
@@ -181,10 +192,10 @@ JAXNAV_DIFFERENCES = {
     ("PPO", "Adam learning rate"): (PPO_ALL, 2.5e-4, "SPEC §4: 2.5e-4 (table says 2.4e-4)"),
     ("PLR", "Buffer size K"): (PLR_ONLY, 4000, "SPEC §2: published PLR buffer 4000 for both envs"),
     ("PLR", "k"): (PLR_ONLY, 1, "SPEC §2: published top-k with k = 1"),
-    ("ACCEL", "Number of Edits"): (configuration.ACCEL_METHODS, 20, "SPEC §2: JaxNav 5 (paper) / 20 (published)"),
-    ("ACCEL", "Buffer size K"): (configuration.ACCEL_METHODS, 4000, "SPEC §2: ACCEL shares PLR's published buffer"),
-    ("ACCEL", "Prioritisation"): (configuration.ACCEL_METHODS, "Top K", "SPEC §2: published top-k"),
-    ("ACCEL", "Temperature beta"): (configuration.ACCEL_METHODS, NA, "top-k has no temperature"),
+    ("ACCEL", "Number of Edits"): (ACCEL_METHODS, 20, "SPEC §2: JaxNav 5 (paper) / 20 (published)"),
+    ("ACCEL", "Buffer size K"): (ACCEL_METHODS, 4000, "SPEC §2: ACCEL shares PLR's published buffer"),
+    ("ACCEL", "Prioritisation"): (ACCEL_METHODS, "Top K", "SPEC §2: published top-k"),
+    ("ACCEL", "Temperature beta"): (ACCEL_METHODS, NA, "top-k has no temperature"),
     ("SFL", "Rollout Length L"): (("sfl",), 1000, "SPEC §1: L 1000 (paper table: 2000)"),
     ("SFL", "Sample Ratio rho"): (("sfl",), 0.5, "SPEC §1: ρ 0.5 (paper table: 1.0)"),
 }
@@ -196,9 +207,9 @@ PUBLISHED_DIFFERENCES = {
     ("PLR", "Prioritisation", "minigrid"): (PLR_ONLY, "Top K", "SPEC §2: published top-k"),
     ("PLR", "Temperature beta", "minigrid"): (PLR_ONLY, NA, "top-k has no temperature"),
     ("PLR", "k", "minigrid"): (PLR_ONLY, 1, "SPEC §2: published top-k with k = 1 (the table: rank, no k)"),
-    ("ACCEL", "Buffer size K", "minigrid"): (configuration.ACCEL_METHODS, 4000, "SPEC §2: published buffer 4000"),
-    ("ACCEL", "Prioritisation", "minigrid"): (configuration.ACCEL_METHODS, "Top K", "SPEC §2: published top-k"),
-    ("ACCEL", "Temperature beta", "minigrid"): (configuration.ACCEL_METHODS, NA, "top-k has no temperature"),
+    ("ACCEL", "Buffer size K", "minigrid"): (ACCEL_METHODS, 4000, "SPEC §2: published buffer 4000"),
+    ("ACCEL", "Prioritisation", "minigrid"): (ACCEL_METHODS, "Top K", "SPEC §2: published top-k"),
+    ("ACCEL", "Temperature beta", "minigrid"): (ACCEL_METHODS, NA, "top-k has no temperature"),
     ("SFL", "Update Period T", "xland"): (("sfl",), 1, "SPEC §1: XLand's published T is 1 (paper table: 4)"),
 }
 
@@ -223,7 +234,7 @@ def test_minigrid_network_is_jaxueds():
 def test_jaxnav_accel_buffer_is_not_plrs():
     """The issue that found it: paper-table gave JaxNav ACCEL PLR's buffer (1000 levels, top-k 32)."""
     for env in ("jaxnav", "jaxnav-multi"):
-        for method in configuration.ACCEL_METHODS:
+        for method in ACCEL_METHODS:
             config = configuration.preset(env, method, "paper-table")
             assert (config["plr"]["capacity"], config["plr"]["prioritization"], config["plr"]["temperature"],
                     config["accel"]["num_edits"]) == (8000, "rank", 1.0, 5)

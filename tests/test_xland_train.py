@@ -249,7 +249,7 @@ def test_the_xland_network_sees_the_view_the_previous_action_and_the_reward(xlan
     # convs 16·3·4·4 + 9·4·4·3 + 4·5·4·4 = 1520 (2×2 kernels on 4 embedded channels),
     # GRU 3·(4·5 + 2 + 1 + 6)·6 = 522, actor 6·4 + 4·6 = 48, critic 6·4 + 4 = 28 -> 2118 MACs
     assert networks.flops_per_step("xland", embed_size=2, conv_features=(3, 4, 5), gru_size=6, head_size=4) == 2 * 2118
-    cpu = networks.NETWORK_PRESETS["cpu"]["xland"]
+    cpu = configuration.preset("xland", "dr", "cpu")["network"]
     assert networks.flops_per_step("xland", **cpu) < networks.flops_per_step("xland")
 
 
@@ -278,7 +278,7 @@ def test_cvar_on_rulesets_rolls_one_trial_per_level(xland_runs, run_cli, tmp_pat
     assert code == 0, err
     report = json.loads(out)
     assert report["num_levels"] == 8 and report["episodes"] == 3
-    assert list(report["runs"][0]["cvar"]) == [cvar.alpha_label(alpha) for alpha in cvar.ALPHAS["xland"]]
+    assert list(report["runs"][0]["cvar"]) == [cvar.alpha_label(alpha) for alpha in cvar.default_alphas("xland")]
     (cached,) = (run_dir / "eval").glob("*-e3-seed0.parquet")
     table = pq.read_table(cached).to_pandas()
     assert set(table["pass"]) == {"A", "B"} and (table["pass"] == "A").sum() == 8

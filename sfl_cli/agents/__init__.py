@@ -2,7 +2,6 @@
 
 from sfl_cli.agents.distributions import Categorical, DiagGaussian
 from sfl_cli.agents.networks import (
-    NETWORK_PRESETS,
     JaxNavActorCritic,
     MinigridActorCritic,
     XLandActorCritic,
@@ -12,7 +11,6 @@ from sfl_cli.agents.networks import (
 from sfl_cli.agents.ppo import PPOConfig, Transition, gae, loss_fn, make_optimizer, update
 
 __all__ = [
-    "NETWORK_PRESETS",
     "Categorical",
     "DiagGaussian",
     "JaxNavActorCritic",

@@ -9,7 +9,8 @@ follow the published code (JaxUED's `maze_plr.py` ActorCritic for Minigrid, the 
 orthogonal gain of 2 (not √2) on the first layer of each head. Layers the published code left at flax's
 defaults (the Minigrid conv and LSTM, the GRU, the embeddings) keep those defaults.
 
-Sizes are module fields, so a smaller network (`NETWORK_PRESETS["cpu"]`) is only different config.
+Sizes are module fields, so a smaller network (the cpu preset's) is only different config. Each env
+class names its module (`Environment.network`); each module counts its own `flops_per_step`.
 """
 
 from __future__ import annotations
@@ -39,17 +40,6 @@ XLAND_KERNEL = 2
 # xminigrid's NUM_ACTIONS, NUM_TILES and NUM_COLORS (tests check them): importing xminigrid.core.constants
 # creates jax arrays, which must not happen before `jax.distributed.initialize`.
 XLAND_ACTIONS, XLAND_TILES, XLAND_COLOURS = 6, 13, 12
-
-NETWORK_PRESETS = {
-    "published": {"minigrid": {}, "jaxnav": {}, "jaxnav-multi": {}, "xland": {}},
-    "cpu": {
-        "minigrid": {"lstm_size": 64},
-        "jaxnav": {"hidden_size": 64, "gru_size": 64, "head_size": 64},
-        "jaxnav-multi": {"hidden_size": 64, "gru_size": 64, "head_size": 64},
-        "xland": {"gru_size": 64, "head_size": 64},
-    },
-}
-
 
 def _dense(features, gain, name):
     return nn.Dense(features, kernel_init=orthogonal(gain), bias_init=constant(0.0), name=name)
@@ -226,6 +216,13 @@ class MinigridActorCritic(nn.Module):
         zeros = jnp.zeros((batch_size, self.lstm_size), jnp.float32)
         return zeros, zeros
 
+    def flops_per_step(self, obs_dim: int | None = None) -> int:
+        conv_out = (VIEW - CONV_KERNEL + 1) ** 2
+        conv = conv_out * self.conv_features * CONV_KERNEL**2 * 3
+        direction = DIR_COUNT * self.dir_features
+        recurrent = _lstm_macs(conv_out * self.conv_features + self.dir_features, self.lstm_size)
+        return 2 * (conv + direction + recurrent + _heads_macs(self.lstm_size, self.head_size, self.num_actions))
+
 
 class JaxNavActorCritic(nn.Module):
     """obs float32 [T, B, 205] (one robot per batch entry). Hidden: GRU state [B, gru_size]."""
@@ -250,6 +247,11 @@ class JaxNavActorCritic(nn.Module):
 
     def initial_hidden(self, batch_size: int):
         return jnp.zeros((batch_size, self.gru_size), jnp.float32)
+
+    def flops_per_step(self, obs_dim: int | None = None) -> int:
+        obs_dim = obs_size(JaxNavParams()) if obs_dim is None else obs_dim
+        core = obs_dim * self.hidden_size + _gru_macs(self.hidden_size, self.gru_size)
+        return 2 * (core + _heads_macs(self.gru_size, self.head_size, self.action_dim))
 
 
 class XLandActorCritic(nn.Module):
@@ -285,16 +287,26 @@ class XLandActorCritic(nn.Module):
     def initial_hidden(self, batch_size: int):
         return jnp.zeros((batch_size, self.gru_size), jnp.float32)
 
+    def flops_per_step(self, obs_dim: int | None = None) -> int:
+        from sfl_cli.envs import xland
 
-_NETWORKS = {"minigrid": MinigridActorCritic, "jaxnav": JaxNavActorCritic, "jaxnav-multi": JaxNavActorCritic,
-             "xland": XLandActorCritic}
+        side, channels, conv = xland.VIEW, 2 * self.embed_size, 0
+        for features in self.conv_features:
+            side -= XLAND_KERNEL - 1
+            conv += side**2 * features * XLAND_KERNEL**2 * channels
+            channels = features
+        inputs = side**2 * channels + self.embed_size + 1
+        core = conv + _gru_macs(inputs, self.gru_size)
+        return 2 * (core + _heads_macs(self.gru_size, self.head_size, self.num_actions))
 
 
 def make_network(env_name: str, **network_config):
     """-> (module, initial_hidden(batch_size)). `network_config` sets the module's size fields."""
-    if env_name not in _NETWORKS:
-        raise SflError(f"no network for env {env_name!r}; known: {', '.join(_NETWORKS)}")
-    module = _NETWORKS[env_name](**network_config)
+    from sfl_cli import envs
+
+    if env_name not in envs.names():
+        raise SflError(f"no network for env {env_name!r}; known: {', '.join(envs.names())}")
+    module = envs.env_class(env_name).network(**network_config)
     return module, module.initial_hidden
 
 
@@ -306,30 +318,13 @@ def _gru_macs(inputs, size):
     return 3 * (inputs + size) * size
 
 
+def _heads_macs(heads_in: int, head_size: int, out: int) -> int:
+    """The actor's and critic's layers: heads_in -> head_size -> out (the actor) and 1 (the critic)."""
+    return 2 * heads_in * head_size + head_size * (out + 1)
+
+
 def flops_per_step(env_name: str, obs_dim: int | None = None, **network_config) -> int:
     """2 × multiply-accumulates of one forward step for one actor: the matrix products only (biases,
-    activations, embedding look-ups and the recurrent cells' elementwise gating are not counted). `obs_dim` is JaxNav's
-    observation length (default: the default env's 205)."""
-    module, _ = make_network(env_name, **network_config)
-    if isinstance(module, XLandActorCritic):
-        from sfl_cli.envs import xland
-
-        side, channels, conv = xland.VIEW, 2 * module.embed_size, 0
-        for features in module.conv_features:
-            side -= XLAND_KERNEL - 1
-            conv += side**2 * features * XLAND_KERNEL**2 * channels
-            channels = features
-        inputs = side**2 * channels + module.embed_size + 1
-        core, heads_in, out = conv + _gru_macs(inputs, module.gru_size), module.gru_size, module.num_actions
-    elif isinstance(module, MinigridActorCritic):
-        conv_out = (VIEW - CONV_KERNEL + 1) ** 2
-        conv = conv_out * module.conv_features * CONV_KERNEL**2 * 3
-        direction = DIR_COUNT * module.dir_features
-        recurrent = _lstm_macs(conv_out * module.conv_features + module.dir_features, module.lstm_size)
-        core, heads_in, out = conv + direction + recurrent, module.lstm_size, module.num_actions
-    else:
-        obs_dim = obs_size(JaxNavParams()) if obs_dim is None else obs_dim
-        embed = obs_dim * module.hidden_size
-        core, heads_in, out = embed + _gru_macs(module.hidden_size, module.gru_size), module.gru_size, module.action_dim
-    heads = 2 * heads_in * module.head_size + module.head_size * (out + 1)
-    return 2 * (core + heads)
+    activations, embedding look-ups and the recurrent cells' elementwise gating are not counted). `obs_dim` is
+    the length of a flat observation where the network reads one (JaxNav; default: the default env's)."""
+    return make_network(env_name, **network_config)[0].flops_per_step(obs_dim)

@@ -175,7 +175,7 @@ def cvar(
         raise SflError(f"--compare {compare} needs at least one other run to compare with")
     runs = _load(run_dirs)
     level_set = inputs.load_levels(levels, runs, _warn, num_levels)
-    chosen = risk.validate_alphas(alphas or risk.ALPHAS.get(runs[0].env_name, risk.ALPHAS["jaxnav"]))
+    chosen = risk.validate_alphas(alphas or risk.default_alphas(runs[0].env_name))
     stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {episodes} episodes "
                  f"per level; compiling ...", highlight=False, soft_wrap=True)
     with progress_bar() as progress:

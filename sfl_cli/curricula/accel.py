@@ -9,10 +9,19 @@ import jax
 import jax.numpy as jnp
 
 from sfl_cli.curricula.plr import MUTATE, PLR, REPLAY
+from sfl_cli.envs.base import Environment
 
 
 class ACCEL(PLR):
     name = "accel"
+    sections = ("plr", "accel")
+    defaults = {**PLR.defaults, "accel": {"num_edits": 20}}  # SPEC §2: 20 edits, as published
+
+    @classmethod
+    def unsupported(cls, env_cls):
+        if env_cls.mutate is Environment.mutate:
+            return f"{cls.name} needs a level mutator; env {env_cls.name!r} has none (use plr or robust-plr)"
+        return None
 
     def __init__(self, env, env_params, config):
         super().__init__(env, env_params, config)

@@ -27,12 +27,41 @@ import jax
 import jax.numpy as jnp
 
 from sfl_cli import generate
+from sfl_cli.curricula import scores
+
+ALL_SCORES = (*scores.REGRET_SCORES, *scores.SCORES, "peak:P")  # every score `scores.validate_name` accepts
 
 
 class Curriculum:
     name: str
     refresh_every: int | None = None
     observes_rollout = False
+
+    # --- declarations: what config and the CLI know of the curriculum (docs/extending.md) -----------
+    sections: tuple[str, ...] = ()  # the config sections that configure it (`config[section]`)
+    # Their settings common to every env; an env's own values (`Environment.defaults[section]`) go over them.
+    defaults: dict[str, dict] = {}
+    score_key: str | None = None  # the config key `--score` sets (None: the curriculum has no level scores)
+    accepted_scores: tuple[str, ...] = ()  # the level scores it accepts (listed by `sfl methods`)
+
+    @classmethod
+    def section_config(cls, env_cls) -> dict[str, dict]:
+        """{section: settings} of a run on `env_cls`: the defaults with the env's values over them."""
+        from sfl_cli.errors import SflError
+
+        config = {}
+        for section in cls.sections:
+            settings = {**cls.defaults.get(section, {}), **env_cls.defaults.get(section, {})}
+            if not settings:
+                raise SflError(f"--method {cls.name} needs the {section!r} settings of env {env_cls.name!r}, which "
+                               f"declares none (its class attribute `defaults`)")
+            config[section] = settings
+        return config
+
+    @classmethod
+    def unsupported(cls, env_cls) -> str | None:
+        """Why the curriculum cannot train on `env_cls` (an error line), or None."""
+        return None
 
     def __init__(self, env, env_params, config: dict):
         self.env, self.env_params, self.config = env, env_params, config

@@ -8,5 +8,11 @@ from sfl_cli.curricula.sfl import SFL
 class PerfectRegret(SFL):
     name = "perfect-regret"
 
+    @classmethod
+    def section_config(cls, env_cls):
+        config = super().section_config(env_cls)
+        config["sfl"]["score"] = "perfect_regret"
+        return config
+
     def sample_levels(self, key, count: int):
         return self.sample_solvable_levels(key, count)

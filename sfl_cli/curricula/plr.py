@@ -15,7 +15,7 @@ import numpy as np
 from flax import struct
 
 from sfl_cli.curricula import buffer as level_buffer, scores
-from sfl_cli.curricula.base import Curriculum
+from sfl_cli.curricula.base import ALL_SCORES, Curriculum
 
 NEW, REPLAY, MUTATE = 0, 1, 2  # what an update trains on
 
@@ -30,6 +30,12 @@ class PLRState:
 
 class PLR(Curriculum):
     name = "plr"
+    sections = ("plr",)
+    # SPEC §2, the published PLR/ACCEL baseline settings (the same for every env).
+    defaults = {"plr": dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_ratio=1.0,
+                            prioritization="topk", temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")}
+    score_key = "plr.score"
+    accepted_scores = ALL_SCORES
     robust = False
     observes_rollout = True
 

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from sfl_cli.curricula import scores
-from sfl_cli.curricula.base import Curriculum
+from sfl_cli.curricula.base import ALL_SCORES, Curriculum
 
 
 @struct.dataclass
@@ -42,6 +42,9 @@ def mix(key, buffer_levels, fresh_levels, num_from_buffer: int, order=None):
 
 class SFL(Curriculum):
     name = "sfl"
+    sections = ("sfl",)  # every setting is the env's (SPEC §1: they differ by env)
+    score_key = "sfl.score"
+    accepted_scores = ALL_SCORES
 
     def __init__(self, env, env_params, config):
         super().__init__(env, env_params, config)

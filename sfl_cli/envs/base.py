@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, ClassVar
 
+import jax
 import numpy as np
 import pyarrow as pa
 
@@ -28,6 +29,39 @@ class Environment:
     meta_rl: ClassVar[bool] = False
     Params: ClassVar[type]
     Level: ClassVar[type]
+
+    # --- declarations: what config, training and evaluation know of the env (docs/extending.md) ------
+    # The published settings by config section: "ppo", "network" (the size fields of `network`'s module),
+    # and the env's values of curricula's sections ("sfl", "plr", "accel"), over each curriculum's defaults.
+    defaults: ClassVar[dict[str, dict]] = {}
+    # Dotted overrides of the presets other than "paper" ("cpu", "paper-table"); "PRESET:SECTION" entries
+    # apply on top for the methods configured by that section (e.g. "cpu:plr"). A preset not declared is "paper".
+    presets: ClassVar[dict[str, dict]] = {}
+    # The curricula it trains with (None: every curriculum whose needs it meets, e.g. ACCEL's mutator).
+    curricula: ClassVar[tuple[str, ...] | None] = None
+    # Hand-designed test sets, name -> (level-set file, collection or None for every row, the env that reads
+    # the rows, None for the file's own); a file name is one shipped with sfl (`levelsets.shipped_path`), an
+    # absolute path a plug-in's own. `default_test_set` is the one training evaluates on (None: none).
+    test_sets: ClassVar[dict[str, tuple]] = {}
+    default_test_set: ClassVar[str | None] = None
+    alphas: ClassVar[tuple[float, ...]] = (1, 2, 5, 10, 20, 50, 100)  # `sfl cvar`'s default α (%)
+    shipped_levels: ClassVar[str | None] = None  # the default evaluation level set (a file name or path as above)
+
+    @classmethod
+    def network(cls, **sizes):
+        """The flax actor-critic module (sfl_cli.agents.networks' interface) with these size fields."""
+        raise NotImplementedError
+
+    @classmethod
+    def why_not(cls, method: str) -> str:
+        """Why `method` is not among `curricula` (the error's reason)."""
+        return f"{cls.name} trains with {', '.join(cls.curricula or ())}"
+
+    @classmethod
+    def test_levels(cls, level_set, rows):
+        """Rows `rows` of a level set read as this env's test levels -> (env, params, levels). By default
+        the file's own env and params; an env reading another env's file (`test_sets`) overrides this."""
+        return level_set.env, level_set.params, jax.tree.map(lambda x: np.asarray(x)[rows], level_set.levels)
 
     def __init__(self, **params):
         """`params` override the published defaults; they become `default_params`."""

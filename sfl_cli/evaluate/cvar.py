@@ -27,12 +27,11 @@ from sfl_cli import statistics
 from sfl_cli.errors import SflError
 from sfl_cli.evaluate.results import SeedResults, levels_digest
 
-ALPHAS = {
-    "minigrid": (0.01, 0.1, 1, 2, 5, 10, 20, 50, 100),
-    "jaxnav": (1, 2, 5, 10, 20, 50, 100),
-    "jaxnav-multi": (0.1, 1, 2, 5, 10, 20, 50, 100),
-    "xland": (1, 2, 5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 95, 100),
-}
+def default_alphas(env_name: str) -> tuple[float, ...]:
+    """The α list of the paper's figures for the env (`Environment.alphas`)."""
+    from sfl_cli import envs
+
+    return envs.env_class(env_name).alphas
 
 
 def validate_alphas(alphas) -> tuple[float, ...]:

@@ -8,11 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sfl_cli import levelsets, runs as run_files, train
+from sfl_cli import envs, levelsets, runs as run_files, train
 from sfl_cli.errors import SflError
 
-SHIPPED_LEVELS = {"minigrid": "minigrid-10k.parquet", "jaxnav": "jaxnav-10k.parquet",
-                  "jaxnav-multi": "jaxnav-multi-10k.parquet", "xland": "xland-10k.parquet"}
 SEED_SUFFIX = ":seed="
 STATUS_KEYS = ("updates_done", "updates_total", "state", "total_env_steps", "wall_seconds")
 STEPS_TOLERANCE = 0.10  # runs whose total_env_steps differ by more are not compute-matched
@@ -115,6 +113,17 @@ def common_env(runs: list[EvalRun]) -> str:
     return names.pop()
 
 
+def shipped_levels(env_name: str) -> Path:
+    """The env's default evaluation level set (`Environment.shipped_levels`); SflError if it has none."""
+    from sfl_cli.evaluate import testsets
+
+    declared = envs.env_class(env_name).shipped_levels
+    path = None if declared is None else testsets.declared_path(declared)
+    if path is None or not path.exists():
+        raise SflError(f"no shipped level set for {env_name}{f' ({path.name})' if path else ''}; give one with --levels")
+    return path
+
+
 def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | None = None) -> levelsets.LevelSet:
     """The level set to evaluate on (default: the env's shipped 10,000 solvable levels), checked against
     the runs' env; only its first `count` levels when given."""
@@ -122,9 +131,7 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | 
         raise SflError(f"--num-levels must be at least 1, got {count}")
     env_name = common_env(runs)
     if path is None:
-        path = levelsets.shipped_path(SHIPPED_LEVELS.get(env_name, f"{env_name}-10k.parquet"))
-        if not path.exists():
-            raise SflError(f"no shipped level set for {env_name} ({path.name}); give one with --levels")
+        path = shipped_levels(env_name)
     level_set = levelsets.read(path)
     if level_set.env_name != env_name:
         raise SflError(f"{runs[0].label} is a {env_name} run but {path} holds {level_set.env_name} levels; "

@@ -32,6 +32,57 @@ class JaxNav(base.Environment):
     Params = Params
     Level = Level
 
+    # SPEC §1, §4: the published settings (the SFL repository's JaxNav network).
+    defaults = {
+        "ppo": dict(num_envs=256, num_steps=512, chunk_steps=None, updates=2250, epochs=4, minibatches=4, lr=2.5e-4,
+                    adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99,
+                    gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5),
+        "network": dict(hidden_size=512, gru_size=512, head_size=512),
+        "sfl": dict(num_levels=5000, rollout_steps=1000, refresh_every=50, buffer_size=100, buffer_fraction=0.5,
+                    max_episodes=10, score="learnability", sample_order="uniform", score_batch=5000),
+    }
+    presets = {
+        # Where the paper's table (tests/test_presets.py transcribes it) differs from the published code; it
+        # lists ACCEL's level buffer apart from PLR's: 8000 levels, rank, β 1.0.
+        "paper-table": {"ppo.lr": 2.4e-4, "sfl.rollout_steps": 2000, "sfl.buffer_fraction": 1.0,
+                        "plr.capacity": 1000, "plr.topk_k": 32, "accel.num_edits": 5},
+        "paper-table:accel": {"plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
+        # Not the paper's setting: a 2-core CPU in minutes, fill 0.3 (the paper's easy-level analysis), a larger
+        # step size (lr 1e-3, clip 0.2) so that learning shows within the run. SFL's rollouts stay several
+        # episode limits long (2000 steps for a 500-step limit, as the paper's table): from one episode per level
+        # p is 0 or 1 and every learnability is 0. The probe: 64 levels.
+        "cpu": {"env.params.fill": 0.3, "ppo.num_envs": 32, "ppo.num_steps": 256, "ppo.updates": 400,
+                "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "network.hidden_size": 64, "network.gru_size": 64,
+                "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 2000, "sfl.refresh_every": 25,
+                "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 25,
+                "probe.levels": 64, "probe.every": 100},
+        # PLR scores a level only from completed episodes (SPEC §2): its cpu rollouts cover an episode limit.
+        "cpu:plr": {"ppo.num_steps": 512},
+    }
+    # JaxNav's maps (one file): the single-robot ones read as `jaxnav` levels, the multi-robot ones as the
+    # file's `jaxnav-multi`; either serves a `jaxnav` or a `jaxnav-multi` policy (each robot is an actor).
+    test_sets = {"single": ("jaxnav_test_maps.parquet", "single", "jaxnav"),
+                 "multi": ("jaxnav_test_maps.parquet", "multi", None)}
+    default_test_set = "single"
+    alphas = (1, 2, 5, 10, 20, 50, 100)
+    shipped_levels = "jaxnav-10k.parquet"
+
+    @classmethod
+    def network(cls, **sizes):
+        from sfl_cli.agents.networks import JaxNavActorCritic
+
+        return JaxNavActorCritic(**sizes)
+
+    @classmethod
+    def test_levels(cls, level_set, rows):
+        """Maps of another JaxNav env's file, read as this env's levels of the same grid size."""
+        if level_set.env_name == cls.name:
+            return super().test_levels(level_set, rows)
+        from sfl_cli import envs
+
+        env = envs.make(cls.name, height=level_set.params.height, width=level_set.params.width)
+        return env, env.default_params, env.levels_from_columns(level_set.table.take(rows), env.default_params)
+
     def sample_level(self, key, params):
         return generate.sample_level(key, params)
 
@@ -85,6 +136,11 @@ class JaxNavMulti(JaxNav):
 
     name = "jaxnav-multi"
     Params = MultiParams
+    defaults = {**JaxNav.defaults, "ppo": {**JaxNav.defaults["ppo"], "updates": 22850}}
+    presets = {**JaxNav.presets, "cpu": {**JaxNav.presets["cpu"], "ppo.num_envs": 16}}
+    default_test_set = "multi"
+    alphas = (0.1, 1, 2, 5, 10, 20, 50, 100)
+    shipped_levels = "jaxnav-multi-10k.parquet"
 
     @property
     def num_agents(self) -> int:

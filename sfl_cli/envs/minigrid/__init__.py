@@ -25,6 +25,43 @@ class MinigridMaze(base.Environment):
     Params = Params
     Level = Level
 
+    # SPEC §1, §4: the published settings (JaxUED's maze PLR network; SFL's `score_batch` levels are rolled
+    # out at once during collection).
+    defaults = {
+        "ppo": dict(num_envs=256, num_steps=256, chunk_steps=None, updates=4500, epochs=4, minibatches=4, lr=2.5e-4,
+                    adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99,
+                    gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5),
+        "network": dict(conv_features=16, dir_features=5, lstm_size=256, head_size=32),
+        "sfl": dict(num_levels=25000, rollout_steps=2000, refresh_every=100, buffer_size=1000, buffer_fraction=0.5,
+                    max_episodes=10, score="learnability", sample_order="uniform", score_batch=5000),
+    }
+    presets = {
+        # Where the paper's table ("Learning Hyperparameters"; tests/test_presets.py transcribes it) differs from
+        # the published code. A blank cell of the table repeats the cell to its left: Minigrid's PPO is JaxNav's
+        # (lr 2.4e-4); the table lists ACCEL's level buffer apart from PLR's (Minigrid: as its PLR).
+        "paper-table": {"ppo.lr": 2.4e-4, "plr.capacity": 8000, "plr.prioritization": "rank", "plr.temperature": 1.0},
+        # Not the paper's setting: small enough to run on a 2-core CPU in minutes, on easier levels (25 walls).
+        # SFL's rollouts stay several episode limits long: from one episode per level p is 0 or 1 and every
+        # learnability is 0. The probe: 64 levels (the published 256 would cost several times the training steps).
+        "cpu": {"env.params.n_walls": 25, "ppo.num_envs": 32, "ppo.num_steps": 128, "ppo.updates": 60,
+                "network.lstm_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000, "sfl.refresh_every": 10,
+                "sfl.buffer_size": 64, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 10,
+                "probe.levels": 64, "probe.every": 20},
+        # PLR scores a level only from completed episodes (SPEC §2): like the published num_steps, the cpu
+        # rollouts of the PLR methods cover a whole episode limit, so every new level gets a score.
+        "cpu:plr": {"ppo.num_steps": 256},
+    }
+    test_sets = {"holdout": ("minigrid_holdout.parquet", None, None)}
+    default_test_set = "holdout"
+    alphas = (0.01, 0.1, 1, 2, 5, 10, 20, 50, 100)
+    shipped_levels = "minigrid-10k.parquet"
+
+    @classmethod
+    def network(cls, **sizes):
+        from sfl_cli.agents.networks import MinigridActorCritic
+
+        return MinigridActorCritic(**sizes)
+
     def sample_level(self, key, params):
         return generate.sample_level(key, params)
 

@@ -61,6 +61,44 @@ class XLand(base.Environment):
     Params = Params
     Level = Level
 
+    # SPEC §1, §4 and the paper's table: 298 meta-updates of 8192 envs × 4096 steps, each 128 PPO steps of
+    # 1 epoch × 16 minibatches on 32 steps; network [16, 256] dense, 1024 hidden. SFL: L = 10 episode limits
+    # (10 × 507), refreshed every meta-update, every env trained on the buffer (ρ = 1). PLR: the paper's
+    # table (no other published setting), rank prioritisation.
+    defaults = {
+        "ppo": dict(num_envs=8192, num_steps=4096, chunk_steps=32, updates=298, epochs=1, minibatches=16, lr=1e-3,
+                    adam_eps=1e-8, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.2, gamma=0.99,
+                    gae_lambda=0.95, ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5),
+        "network": dict(embed_size=16, gru_size=1024, head_size=256),
+        "sfl": dict(num_levels=40000, rollout_steps=5070, refresh_every=1, buffer_size=8192, buffer_fraction=1.0,
+                    max_episodes=10, score="learnability", sample_order="uniform", score_batch=8000),
+        "plr": dict(capacity=40000, replay_prob=0.95, prioritization="rank", temperature=1.0),
+    }
+    presets = {
+        "paper-table": {"sfl.refresh_every": 4},  # PPO and PLR: as published
+        # Meta-rollouts of 512 steps (one episode limit, so PLR scores every ruleset) in 16 chunks of 32; SFL
+        # scores 256 rulesets over two episode limits every 2 meta-updates. The probe: 64 levels.
+        "cpu": {"ppo.num_envs": 64, "ppo.num_steps": 512, "ppo.chunk_steps": 32, "ppo.updates": 30,
+                "ppo.minibatches": 4, "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 256,
+                "sfl.rollout_steps": 1014, "sfl.refresh_every": 2, "sfl.buffer_size": 64, "sfl.score_batch": 256,
+                "plr.capacity": 256, "probe.levels": 64, "probe.every": 10},
+    }
+    # SPEC §2, §3.3: ACCEL has no ruleset editor, Perfect Regret no solvability check; the paper trains these.
+    curricula = ("dr", "plr", "sfl")
+    alphas = (1, 2, 5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 95, 100)
+    shipped_levels = "xland-10k.parquet"
+
+    @classmethod
+    def network(cls, **sizes):
+        from sfl_cli.agents.networks import XLandActorCritic
+
+        return XLandActorCritic(**sizes)
+
+    @classmethod
+    def why_not(cls, method):
+        return {"accel": "rulesets have no editor", "robust-accel": "rulesets have no editor",
+                "perfect-regret": "XLand has no solvability check"}.get(method, "the paper trains dr, plr and sfl")
+
     def __init__(self, **params):
         super().__init__(**params)
         xminigrid_env()  # import xminigrid's env module now: it makes jnp constants, which must not happen under a trace
