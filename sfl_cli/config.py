@@ -190,41 +190,9 @@ def validate(config: dict) -> None:
     budget = config["run"].get("step_budget")
     if budget is not None and budget < 1:
         raise SflError(f"run.step_budget must be a positive number of env steps (or null), got {budget}")
-    if "sfl" in config:
-        sfl = config["sfl"]
-        if not 0 <= sfl["buffer_fraction"] <= 1:
-            raise SflError(f"sfl.buffer_fraction must be in [0, 1], got {sfl['buffer_fraction']}")
-        if not 1 <= sfl["buffer_size"] <= sfl["num_levels"]:
-            raise SflError(f"sfl.buffer_size must be in [1, sfl.num_levels={sfl['num_levels']}], got {sfl['buffer_size']}")
-        if sfl["num_levels"] % min(sfl["score_batch"], sfl["num_levels"]):
-            raise SflError(f"sfl.num_levels ({sfl['num_levels']}) must be a multiple of sfl.score_batch ({sfl['score_batch']})")
-        from sfl_cli.curricula import scores
+    from sfl_cli import curricula
 
-        scores.validate_name(sfl["score"])
-        if sfl["sample_order"] not in ("uniform", "ordered"):
-            raise SflError(f"sfl.sample_order must be 'uniform' or 'ordered', got {sfl['sample_order']!r}")
-    if "plr" in config:
-        _validate_plr(config["plr"])
-    if "accel" in config and config["accel"]["num_edits"] < 1:
-        raise SflError(f"accel.num_edits must be at least 1, got {config['accel']['num_edits']}")
-
-
-def _validate_plr(plr: dict) -> None:
-    from sfl_cli.curricula import buffer, scores
-
-    if plr["capacity"] < 1:
-        raise SflError(f"plr.capacity must be at least 1, got {plr['capacity']}")
-    for key in ("replay_prob", "staleness_coeff", "minimum_fill_ratio"):
-        if not 0 <= plr[key] <= 1:
-            raise SflError(f"plr.{key} must be in [0, 1], got {plr[key]}")
-    if plr["prioritization"] not in buffer.PRIORITIZATIONS:
-        raise SflError(f"plr.prioritization must be one of {', '.join(buffer.PRIORITIZATIONS)}, "
-                       f"got {plr['prioritization']!r}")
-    if plr["temperature"] <= 0:
-        raise SflError(f"plr.temperature must be positive, got {plr['temperature']}")
-    if plr["topk_k"] < 1:
-        raise SflError(f"plr.topk_k must be at least 1, got {plr['topk_k']}")
-    scores.validate_name(plr["score"])
+    curricula.curriculum_class(config["method"]).validate_config(config)
 
 
 def score_key(method: str) -> str:

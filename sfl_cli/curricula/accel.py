@@ -10,12 +10,19 @@ import jax.numpy as jnp
 
 from sfl_cli.curricula.plr import MUTATE, PLR, REPLAY
 from sfl_cli.envs.base import Environment
+from sfl_cli.errors import SflError
 
 
 class ACCEL(PLR):
     name = "accel"
     sections = ("plr", "accel")
     defaults = {**PLR.defaults, "accel": {"num_edits": 20}}  # SPEC §2: 20 edits, as published
+
+    @classmethod
+    def validate_config(cls, config):
+        super().validate_config(config)
+        if config["accel"]["num_edits"] < 1:
+            raise SflError(f"accel.num_edits must be at least 1, got {config['accel']['num_edits']}")
 
     @classmethod
     def unsupported(cls, env_cls):

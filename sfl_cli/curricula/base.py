@@ -59,6 +59,10 @@ class Curriculum:
         return config
 
     @classmethod
+    def validate_config(cls, config: dict) -> None:
+        """Raise SflError if the settings of its sections make no sense (e.g. a negative buffer size)."""
+
+    @classmethod
     def unsupported(cls, env_cls) -> str | None:
         """Why the curriculum cannot train on `env_cls` (an error line), or None."""
         return None

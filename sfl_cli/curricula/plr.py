@@ -16,6 +16,7 @@ from flax import struct
 
 from sfl_cli.curricula import buffer as level_buffer, scores
 from sfl_cli.curricula.base import ALL_SCORES, Curriculum
+from sfl_cli.errors import SflError
 
 NEW, REPLAY, MUTATE = 0, 1, 2  # what an update trains on
 
@@ -36,6 +37,23 @@ class PLR(Curriculum):
                             prioritization="topk", temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")}
     score_key = "plr.score"
     accepted_scores = ALL_SCORES
+
+    @classmethod
+    def validate_config(cls, config):
+        plr = config["plr"]
+        if plr["capacity"] < 1:
+            raise SflError(f"plr.capacity must be at least 1, got {plr['capacity']}")
+        for key in ("replay_prob", "staleness_coeff", "minimum_fill_ratio"):
+            if not 0 <= plr[key] <= 1:
+                raise SflError(f"plr.{key} must be in [0, 1], got {plr[key]}")
+        if plr["prioritization"] not in level_buffer.PRIORITIZATIONS:
+            raise SflError(f"plr.prioritization must be one of {', '.join(level_buffer.PRIORITIZATIONS)}, "
+                           f"got {plr['prioritization']!r}")
+        if plr["temperature"] <= 0:
+            raise SflError(f"plr.temperature must be positive, got {plr['temperature']}")
+        if plr["topk_k"] < 1:
+            raise SflError(f"plr.topk_k must be at least 1, got {plr['topk_k']}")
+        scores.validate_name(plr["score"])
     robust = False
     observes_rollout = True
 

@@ -16,6 +16,7 @@ from flax import struct
 
 from sfl_cli.curricula import scores
 from sfl_cli.curricula.base import ALL_SCORES, Curriculum
+from sfl_cli.errors import SflError
 
 
 @struct.dataclass
@@ -45,6 +46,19 @@ class SFL(Curriculum):
     sections = ("sfl",)  # every setting is the env's (SPEC §1: they differ by env)
     score_key = "sfl.score"
     accepted_scores = ALL_SCORES
+
+    @classmethod
+    def validate_config(cls, config):
+        sfl = config["sfl"]
+        if not 0 <= sfl["buffer_fraction"] <= 1:
+            raise SflError(f"sfl.buffer_fraction must be in [0, 1], got {sfl['buffer_fraction']}")
+        if not 1 <= sfl["buffer_size"] <= sfl["num_levels"]:
+            raise SflError(f"sfl.buffer_size must be in [1, sfl.num_levels={sfl['num_levels']}], got {sfl['buffer_size']}")
+        if sfl["num_levels"] % min(sfl["score_batch"], sfl["num_levels"]):
+            raise SflError(f"sfl.num_levels ({sfl['num_levels']}) must be a multiple of sfl.score_batch ({sfl['score_batch']})")
+        scores.validate_name(sfl["score"])
+        if sfl["sample_order"] not in ("uniform", "ordered"):
+            raise SflError(f"sfl.sample_order must be 'uniform' or 'ordered', got {sfl['sample_order']!r}")
 
     def __init__(self, env, env_params, config):
         super().__init__(env, env_params, config)
