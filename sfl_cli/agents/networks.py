@@ -300,6 +300,32 @@ class XLandActorCritic(nn.Module):
         return 2 * (core + _heads_macs(self.gru_size, self.head_size, self.num_actions))
 
 
+class VectorActorCritic(nn.Module):
+    """A small network for plug-in envs (docs/extending.md): obs float32 [T, B, F], a flat feature vector ->
+    Dense (ReLU) -> GRU -> actor and critic heads (ReLU) -> `num_actions` logits and a value, laid out and
+    initialised as JaxNav's. Hidden: GRU state [B, gru_size]."""
+
+    num_actions: int
+    hidden_size: int = 64
+    gru_size: int = 64
+    head_size: int = 64
+
+    @nn.compact
+    def __call__(self, hidden, obs, resets):
+        embedding = nn.relu(_dense(self.hidden_size, EMBED_GAIN, "embed")(obs.astype(jnp.float32)))
+        hidden, embedding = GRU(self.gru_size, name="gru")(hidden, embedding, resets)
+        return (hidden, *_categorical_heads(embedding, self.head_size, self.num_actions, nn.relu))
+
+    def initial_hidden(self, batch_size: int):
+        return jnp.zeros((batch_size, self.gru_size), jnp.float32)
+
+    def flops_per_step(self, obs_dim: int | None = None) -> int:
+        if obs_dim is None:
+            raise SflError("VectorActorCritic.flops_per_step needs obs_dim, the length of the observation vector")
+        core = obs_dim * self.hidden_size + _gru_macs(self.hidden_size, self.gru_size)
+        return 2 * (core + _heads_macs(self.gru_size, self.head_size, self.num_actions))
+
+
 def make_network(env_name: str, **network_config):
     """-> (module, initial_hidden(batch_size)). `network_config` sets the module's size fields."""
     from sfl_cli import envs
