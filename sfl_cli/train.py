@@ -322,7 +322,7 @@ class Trainer:
     def _refresh_one(self, state: SeedState):
         if self.curriculum.refresh_every is None:
             return state
-        settings = self.config["sfl"]
+        settings = self.curriculum.refresh_settings
         key, key_refresh = jax.random.split(state.key)
         params = state.train_state.params
         batch = min(settings["score_batch"], settings["num_levels"])

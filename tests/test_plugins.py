@@ -222,3 +222,11 @@ def test_every_other_supported_method_updates_the_toy_env(toy, method):
         chosen, _ = trainer.curriculum.levels_for_update(pool, jax.random.PRNGKey(1), 8)
         rows = lambda levels: {(int(s), int(g), tuple(w)) for s, g, w in zip(levels.start, levels.goal, levels.walls)}
         assert len(rows(pool)) > 1 and rows(jax.tree.map(np.asarray, chosen)) <= rows(pool)
+
+
+def test_the_guide_shows_the_toy_package_as_it_is():
+    """docs/extending.md's code blocks are the toy package's files, so the guide's example is the tested one."""
+    guide = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
+    for file in ("pyproject.toml", "sfl_toy_env/__init__.py", "sfl_toy_env/curriculum.py"):
+        language = "toml" if file.endswith(".toml") else "python"
+        assert f"```{language}\n{(TOY / file).read_text().rstrip()}\n```" in guide, file

@@ -36,7 +36,7 @@ stdout = Console(soft_wrap=True)
 stderr = Console(stderr=True)
 
 ENV_HELP = ("Environment: minigrid, jaxnav (one robot), jaxnav-multi (4 robots by default; --set num_agents=N) or "
-            "xland (XLand-Minigrid rulesets, the high-3m recipe).")
+            "xland (XLand-Minigrid rulesets, the high-3m recipe); `sfl envs` lists them with installed plug-ins.")
 SET_HELP = "Override an environment parameter, KEY=VALUE (repeatable), e.g. --set n_walls=30."
 
 

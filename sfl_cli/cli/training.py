@@ -19,10 +19,10 @@ RUN_DEFINING = {"--env": "env", "--method": "method", "--score": "score", "--pre
 @app.command()
 def train(
     env: Optional[str] = typer.Option(None, "--env", help="minigrid, jaxnav, jaxnav-multi or xland (meta-RL on "
-                                      "XLand-Minigrid rulesets: dr, plr or sfl)."),
+                                      "XLand-Minigrid rulesets: dr, plr or sfl), or an installed plug-in's (`sfl envs`)."),
     method: Optional[str] = typer.Option(None, "--method", help="Curriculum (default sfl): sfl, dr (domain "
                                          "randomisation), plr, robust-plr, accel, robust-accel, or perfect-regret (the "
-                                         "oracle: SFL with score 1-p on solvable levels only)."),
+                                         "oracle: SFL with score 1-p on solvable levels only), or an installed plug-in's (`sfl methods`)."),
     score: Optional[str] = typer.Option(None, "--score", help="Level score. plr, robust-plr, accel, robust-accel: "
                                         "maxmc (default), pvl, l1, learnability, peak:P (0<P<1), uniform, linear0, "
                                         "linear1. sfl: learnability (default), maxmc, pvl, l1, peak:P, uniform, "

@@ -4,6 +4,8 @@ state pytree; the trainer never looks inside it.
 - `init(key)`: the initial state.
 - `refresh(state, key, evaluate)`: a periodic phase run every `refresh_every` updates (None: never),
   outside the training step, with `evaluate(levels, key, regret=False) -> scores.EpisodeStats` [N]
+  (levels [`num_levels`] rolled `rollout_steps` steps in batches of `score_batch`, counting the first
+  `max_episodes` episodes: the keys of `refresh_settings`)
   rolling out the *current* policy on each level without gradients: the counts (`completed`,
   `successes`) only, or with `regret` also the values, advantages and returns the regret scores read.
 - `levels_for_update(state, key, num_envs) -> (levels, state)`: what the next update trains on.
@@ -35,6 +37,7 @@ ALL_SCORES = (*scores.REGRET_SCORES, *scores.SCORES, "peak:P")  # every score `s
 class Curriculum:
     name: str
     refresh_every: int | None = None
+    refresh_settings: dict = {}  # num_levels, rollout_steps, score_batch, max_episodes of `refresh`'s evaluate
     observes_rollout = False
 
     # --- declarations: what config and the CLI know of the curriculum (docs/extending.md) -----------

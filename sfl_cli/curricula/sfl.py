@@ -62,7 +62,7 @@ class SFL(Curriculum):
 
     def __init__(self, env, env_params, config):
         super().__init__(env, env_params, config)
-        self.settings = config["sfl"]
+        self.settings = self.refresh_settings = config["sfl"]
         self.refresh_every = self.settings["refresh_every"]
         self.score_name = self.settings["score"]
         self.regret = self.score_name in scores.REGRET_SCORES
