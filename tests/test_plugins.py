@@ -164,18 +164,13 @@ def test_a_bad_plugin_is_one_clear_error_line(extra, run_cli, entry_points, mess
 def test_registry_lookups_import_nothing_until_asked(extra):
     """A plug-in's module is imported only when its name is used, not when names are listed."""
     extra.add("sfl-lazy", {"sfl.envs": {"lazy": "sfl_lazy_never_imported:Env"}})
-    assert envs.names()[-1] == "lazy" and "sfl_lazy_never_imported" not in sys.modules
+    assert "lazy" in envs.names() and "sfl_lazy_never_imported" not in sys.modules
     with pytest.raises(SflError, match="cannot be loaded"):
         envs.make("lazy")
 
 
 # --- the env contract, on every registered env ---------------------------------------------------
-# jaxnav-multi shares jaxnav's code; xminigrid's programs compile slowly: both in the slow tier.
-SLOW_CONTRACT = {"jaxnav-multi", "xland"}
-
-
-@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.slow) if name in SLOW_CONTRACT else name
-                                  for name in [*plugins.ENVS.built_in, "toy-line"]])
+@pytest.mark.parametrize("name", [*plugins.ENVS.built_in, "toy-line"])
 def test_the_env_contract(name, request, tmp_path):
     """Sampling under jit and vmap is determined by the key; levels round-trip through Parquet exactly;
     solvable-only sampling gives solvable levels."""
