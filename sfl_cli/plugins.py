@@ -65,7 +65,8 @@ class Registry:
             return self._classes[name]
         entries = self.entries()
         if name not in entries:
-            raise SflError(f"unknown {self.what} {name!r}; choose one of: {', '.join(entries)}")
+            raise SflError(f"unknown {self.what} {name!r}; choose one of: {', '.join(entries)} (or install the "
+                           f"package of the plug-in that provides it)")
         entry = entries[name]
         where = f"the {self.what} {name!r} of {entry.package} (entry point {entry.target!r} in {self.group})"
         module_name, _, attribute = entry.target.partition(":")
