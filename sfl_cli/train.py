@@ -477,8 +477,8 @@ RESUME_OPTIONS = ("updates", "time_budget", "step_budget")
 def resume_config(run_dir, updates: int | None = None, time_budget: str | None = None,
                   step_budget: int | None = None) -> dict:
     """The config `--resume` continues `run_dir` with: its own, with a new total of updates (extending the
-    run, the lr anneal re-planned from the update it resumes at: `schedule_plans`) or budgets, and this
-    resume appended to its `history`. Writes nothing."""
+    run, the lr anneal re-planned from the update it resumes at: `schedule_plans`) or budgets (a time budget
+    of '' or a step budget of 0 removes it), and this resume appended to its `history`. Writes nothing."""
     import datetime
 
     from sfl_cli import config as configuration, runs
@@ -500,7 +500,7 @@ def resume_config(run_dir, updates: int | None = None, time_budget: str | None =
         parse_duration(time_budget)
         config["run"]["time_budget"] = time_budget
     if step_budget is not None:
-        config["run"]["step_budget"] = step_budget
+        config["run"]["step_budget"] = step_budget or None  # 0 removes it
     configuration.validate(config)
     options = {name: value for name, value in (("updates", updates), ("time_budget", time_budget),
                                                ("step_budget", step_budget)) if value is not None}

@@ -69,6 +69,24 @@ def test_step_budget_stops_at_the_first_update_that_reaches_it(tmp_path):
     assert json.loads((tmp_path / runs.CONFIG).read_text())["run"]["step_budget"] == 2 * TRAIN_STEPS + 1
 
 
+def test_resuming_can_move_or_remove_a_budget(tmp_path):
+    """A budget stop continues to the other budget: a step budget of 0 (or a time budget of '') removes the
+    run's own, and the history records what the resume changed."""
+    config = tiny("minigrid", "dr", **{"run.step_budget": 2 * TRAIN_STEPS, "run.time_budget": "1h"})
+    runs.create(tmp_path, config)
+    assert train.resume_config(tmp_path, step_budget=5 * TRAIN_STEPS)["run"]["step_budget"] == 5 * TRAIN_STEPS
+    removed = train.resume_config(tmp_path, step_budget=0)
+    assert removed["run"]["step_budget"] is None and removed["run"]["time_budget"] == "1h"
+    assert removed["history"][-1]["options"] == {"step_budget": 0}
+    assert train.resume_config(tmp_path, time_budget="")["run"] == {**config["run"], "time_budget": ""}
+
+
+def test_only_a_resume_may_give_a_step_budget_of_0(run_cli, tmp_path):
+    code, out, err = run_cli("train", "--env", "minigrid", "--step-budget", "0", "--out", tmp_path / "run")
+    assert code != 0 and "--step-budget must be a positive whole number" in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
 def test_the_probe_measures_every_curriculum_alike():
     """A DR and an SFL trainer with the same parameters, probed on the same fixed levels with the same key,
     give the same numbers; and those are the success and learnability of `rollout.level_outcomes`."""

@@ -46,7 +46,8 @@ def train(
     step_budget: Optional[float] = typer.Option(None, "--step-budget", metavar="N", help="Stop cleanly at the first "
                                                 "update where total_env_steps (training, scoring and evaluation env "
                                                 "steps) reaches N (e.g. 5e7): the compute-matched comparison; "
-                                                "resumable."),
+                                                "resumable. With --resume, 0 removes the run's step budget (and "
+                                                "--time-budget '' its time budget)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/ENV-METHOD-TIMESTAMP)."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory (after a kill, "
                                           "a budget stop, or to extend it with --updates). Only --updates, "
@@ -69,8 +70,10 @@ def train(
     from sfl_cli import distributed, runs
     from sfl_cli import train as training
 
-    if step_budget is not None and not (step_budget >= 1 and float(step_budget).is_integer()):
-        raise SflError(f"--step-budget must be a positive whole number of env steps, got {step_budget:g}")
+    lowest = 0 if resume is not None else 1  # resuming, 0 removes the budget
+    if step_budget is not None and not (step_budget >= lowest and float(step_budget).is_integer()):
+        raise SflError(f"--step-budget must be a positive whole number of env steps, got {step_budget:g}"
+                       + ("" if resume is None else " (or 0 to remove the run's step budget)"))
     step_budget = None if step_budget is None else int(step_budget)
     if multi_host and not dry_run:
         if out is None and resume is None:
