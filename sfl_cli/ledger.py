@@ -48,7 +48,7 @@ class Ledger:
     def __init__(self, seeds: int, train: int = 0, scoring: int = 0, evaluation=None, wall: float = 0.0,
                  compile_seconds: float = 0.0):
         self.train_env_steps, self.scoring_env_steps = int(train), int(scoring)
-        self.eval_env_steps = np.zeros(seeds, np.int64) if evaluation is None else np.asarray(evaluation, np.int64)
+        self.eval_env_steps = np.zeros(seeds, np.int64) if evaluation is None else np.array(evaluation, np.int64)  # a copy: counted into
         self.wall_seconds, self.compile_seconds = float(wall), float(compile_seconds)
         self._prior = (self.wall_seconds, self.compile_seconds)
         CompileClock.start()

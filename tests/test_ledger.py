@@ -81,6 +81,19 @@ def test_resuming_can_move_or_remove_a_budget(tmp_path):
     assert train.resume_config(tmp_path, time_budget="")["run"] == {**config["run"], "time_budget": ""}
 
 
+def test_a_restored_ledger_counts_on_from_a_read_only_checkpoint():
+    """A checkpoint's arrays are read-only; the restored evaluation counters are the ledger's own to add to."""
+    saved = {"train_env_steps": 64, "scoring_env_steps": 0, "eval_env_steps": np.array([5, 7], np.int64),
+             "wall_seconds": 1.5, "compile_seconds": 0.5}
+    saved["eval_env_steps"].setflags(write=False)
+    from sfl_cli.ledger import Ledger
+
+    ledger = Ledger.restore(saved, seeds=2, update=2, train_steps_per_update=32, refresh_every=None,
+                            scoring_per_refresh=0)
+    ledger.eval_env_steps += np.array([10, 20])
+    assert ledger.eval_env_steps.tolist() == [15, 27] and saved["eval_env_steps"].tolist() == [5, 7]
+
+
 def test_only_a_resume_may_give_a_step_budget_of_0(run_cli, tmp_path):
     code, out, err = run_cli("train", "--env", "minigrid", "--step-budget", "0", "--out", tmp_path / "run")
     assert code != 0 and "--step-budget must be a positive whole number" in err and "Traceback" not in err

@@ -31,9 +31,9 @@ done
 if [ "$quick" = 1 ]; then
   out=${out:-experiments/laptop/out-quick}; plots=${plots:-$out/plots}; minigrid=0
   jaxnav_methods=(sfl dr plr) jaxnav_crossover=() minigrid_methods=(sfl dr plr)
-  jaxnav_steps=300000 jaxnav_time=15s
+  jaxnav_steps=1000000 jaxnav_time=20s
   jaxnav_train=(--updates 200 --set probe.every=5 --set probe.levels=8 --set eval.every=5)
-  minigrid_steps=200000 minigrid_time=15s
+  minigrid_steps=1000000 minigrid_time=20s
   minigrid_train=(--updates 200 --set probe.every=5 --set probe.levels=8 --set eval.every=5)
   eval_levels=40; eval_episodes=4
   analysis=(--per-bin 4 --collect-batch 40 --collect-steps 500 --max-batches 2 --copies 4 --steps 256)
