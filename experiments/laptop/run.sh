@@ -53,6 +53,10 @@ fi
 command -v sfl > /dev/null || { echo "run.sh: no sfl command on PATH; install sfl (README: Install) or activate its environment" >&2; exit 1; }
 python=$(command -v python3 || command -v python)
 mkdir -p "$out/runs" "$out/steps" "$out/time" "$out/levels" "$out/results"
+# JAX's persistent compilation cache: a resumed run, and every run after the first of a kind, loads its
+# programs instead of compiling them again (compilation is outside the ledger's wall time either way).
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
 
 say() { echo "[$(date +%H:%M:%S)] $*" >&2; }
 # status FIELD DIR: a field of DIR/status.json.

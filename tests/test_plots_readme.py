@@ -1,0 +1,94 @@
+"""plots/README.md's tables are the committed `--json` files under plots/*/data/ (experiments/laptop/tables.py
+makes them), and the laptop pipeline runs end to end in its --quick form (slow tier)."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "plots" / "README.md"
+
+
+def load_tables():
+    spec = importlib.util.spec_from_file_location("laptop_tables", ROOT / "experiments" / "laptop" / "tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+tables = load_tables()
+
+
+def test_every_table_in_plots_readme_is_its_data():
+    names = [match["name"] for match in tables.MARKER.finditer(README.read_text())]
+    for env, kinds in (("jaxnav", ("ledger", "cvar", "cvar-difference", "easy-cvar", "dominate", "test-set",
+                                   "buffers", "score-analysis")),
+                       ("minigrid", ("ledger", "cvar", "cvar-difference", "dominate", "test-set", "buffers",
+                                     "score-analysis"))):
+        assert f"laptop-{env}-steps/{kinds[0]}" in names and f"laptop-{env}-time/ledger" in names
+        assert {f"laptop-{env}-steps/{kind}" for kind in kinds} <= set(names), env
+    assert tables.differing(README) == []
+
+
+def write(directory: Path, name: str, data) -> None:
+    (directory / "data").mkdir(parents=True, exist_ok=True)
+    (directory / "data" / name).write_text(json.dumps(data))
+
+
+def test_tables_by_hand(tmp_path):
+    """Two runs' files, and the rows worked out by hand."""
+    figures = tmp_path / "laptop-toy-steps"
+    runs = [{"run": "out/steps/toy-sfl", "cvar": {"10": {"mean": 0.25, "ci": [0.1, 0.4]}, "100": {"mean": 0.5}},
+             "mean_success": {"mean": 0.5, "ci": [0.45, 0.55]},
+             "levels": [{"success": {"mean": 1.0, "ci": [1.0, 1.0]}}]},
+            {"run": "out/steps/toy-dr", "cvar": {"10": {"mean": 0.0, "ci": [0.0, 0.05]}, "100": {"mean": 0.125}},
+             "mean_success": {"mean": 0.2}, "levels": [{"success": {"mean": 0.0}}]}]
+    differences = [{"run": "out/steps/toy-dr", "reference": "out/steps/toy-sfl",
+                    "cvar": {"10": {"value": -0.25, "ci": [-0.4, -0.1]}, "100": {"value": -0.375, "ci": None}}}]
+    write(figures, "steps-toy-cvar.json", {"runs": runs, "differences": differences})
+    write(figures, "steps-toy-test-set.json", {"runs": runs, "levels": ["Blank"]})
+    for name, updates in (("toy-sfl", 3), ("toy-dr", 7)):
+        write(figures, f"train-steps-{name}.json", {
+            "updates_done": updates, "train_env_steps": 1_500_000, "scoring_env_steps": 0, "eval_env_steps": 250_000,
+            "total_env_steps": 1_750_000, "wall_seconds": 12.4, "compile_seconds": 3.6})
+    write(figures, "steps-toy-dominate.json", {"reference": "out/steps/toy-sfl", "comparisons": [
+        {"run": "out/steps/toy-dr", "better": 0.5, "equal": 0.25, "worse": 0.25,
+         "probability_of_improvement": {"value": 0.625, "ci": [0.5, 0.75]}}]})
+    make = lambda kind: tables.make(f"laptop-toy-steps/{kind}", tmp_path).splitlines()
+    assert make("cvar") == ["| method | α=10% | α=100% |", "| --- | --- | --- |",
+                            "| sfl | 0.250 [0.100, 0.400] | 0.500 |", "| dr | 0.000 [0.000, 0.050] | 0.125 |"]
+    assert make("cvar-difference")[2] == "| dr − sfl | -0.250 [-0.400, -0.100] | -0.375 |"
+    assert make("ledger")[2:] == ["| sfl | 3 | 1.50 M | 0.00 M | 0.25 M | 1.75 M | 12 | 4 |",
+                                  "| dr | 7 | 1.50 M | 0.00 M | 0.25 M | 1.75 M | 12 | 4 |"]
+    assert make("dominate") == ["| against | sfl better | equal | worse | P(sfl > it) |",
+                                "| --- | --- | --- | --- | --- |", "| dr | 50.0% | 25.0% | 25.0% | 0.62 [0.50, 0.75] |"]
+    assert make("test-set")[2:] == ["| sfl | 0.50 [0.45, 0.55] | 1.00 [1.00, 1.00] |", "| dr | 0.20 | 0.00 |"]
+    readme = tmp_path / "README.md"
+    readme.write_text("text\n<!-- table: laptop-toy-steps/dominate -->\n| stale |\n<!-- end table -->\nmore\n")
+    assert tables.differing(readme, tmp_path) == ["laptop-toy-steps/dominate"]
+    tables.write(readme, tmp_path)
+    assert tables.differing(readme, tmp_path) == [] and readme.read_text().endswith("<!-- end table -->\nmore\n")
+
+
+@pytest.mark.slow
+def test_the_quick_pipeline_runs_end_to_end(tmp_path):
+    """experiments/laptop/run.sh --quick: every step, and a table of each kind made from what it wrote."""
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    result = subprocess.run(["bash", str(ROOT / "experiments" / "laptop" / "run.sh"), "--quick", "--out", str(tmp_path)],
+                            cwd=ROOT, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    plots = tmp_path / "plots"
+    for table in ("steps", "time"):
+        figures = plots / f"laptop-jaxnav-{table}"
+        assert {"cvar.png", "dominate.png", "test-set.png", "curves-total_env_steps.png",
+                "curves-wall_seconds.png"} <= {path.name for path in figures.iterdir()}
+        for kind in ("ledger", "cvar", "cvar-difference", "dominate", "test-set", "buffers"):
+            assert tables.make(f"laptop-jaxnav-{table}/{kind}", plots).count("\n") == 2 + 3, kind  # 3 methods
+    status = json.loads((tmp_path / "steps" / "jaxnav-dr" / "status.json").read_text())
+    assert status["total_env_steps"] >= 1_000_000  # the quick step budget
+    assert tables.make("laptop-jaxnav-steps/score-analysis", plots).startswith("| score |")
