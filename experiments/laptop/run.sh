@@ -43,10 +43,12 @@ else
   jaxnav_crossover=("sfl-pvl sfl --score pvl" "plr-learnability plr --score learnability")
   minigrid_methods=(sfl dr plr)
   # --updates: the lr anneal's length, beyond what any budget reaches, so that the budgets stop every run.
-  jaxnav_steps=4000000 jaxnav_time=4m
-  jaxnav_train=(--updates 1000)
-  minigrid_steps=3000000 minigrid_time=3m
-  minigrid_train=(--updates 1000 --set probe.every=50)
+  # The probe (32 levels, and as many of the buffer, 10 episodes each) every 40 / 25 updates: a few probes
+  # in every run, at a tenth to a quarter of its total_env_steps.
+  jaxnav_steps=3000000 jaxnav_time=3m
+  jaxnav_train=(--updates 1000 --set probe.every=40 --set probe.levels=32)
+  minigrid_steps=2000000 minigrid_time=2m
+  minigrid_train=(--updates 1000 --set probe.every=25 --set probe.levels=32)
   eval_levels=500; eval_episodes=10
   analysis=(--per-bin 50 --collect-batch 500 --collect-steps 2000 --max-batches 10 --copies 10 --steps 512)
 fi
