@@ -145,11 +145,16 @@ def buffers(directory: Path) -> str:
     return _table(["method", "updates", "learnability mean", "median", "success mean", "median"], rows)
 
 
+def _number(value, spec: str) -> str:
+    return "—" if value is None else f"{value:{spec}}"  # None: a correlation with a constant
+
+
 def score_analysis(directory: Path) -> str:
+    """Pearson r (and p) of each score against success and return on the PLR checkpoint's binned levels."""
     env, _ = _parts(directory)
     report = _load(directory, f"{env}-score-analysis-plr.json")
-    rows = [[score, f"{stats['vs_success']['r']:.2f}", f"{stats['vs_success']['p']:.2g}",
-             f"{stats['vs_return']['r']:.2f}", f"{stats['vs_return']['p']:.2g}", stats["vs_success"]["n"]]
+    rows = [[score, *(_number(stats[against][key], spec) for against in ("vs_success", "vs_return")
+                      for key, spec in (("r", ".2f"), ("p", ".2g"))), stats["vs_success"]["n"]]
             for score, stats in report["scores"].items()]
     return _table(["score", "r vs success", "p", "r vs return", "p", "n"], rows)
 
