@@ -156,7 +156,7 @@ evaluate() {
   local x metric
   for x in total_env_steps wall_seconds; do
     once "$out/results/$tag-curves-$x.json" sfl curves "${runs[@]}" --x "$x" --metric test_success \
-      --metric mean_return "${ci[@]}" --json --plot "$figures/curves-$x.png"
+      --metric mean_return --smooth 10 "${ci[@]}" --json --plot "$figures/curves-$x.png"
   done
   cp "$out/results/$tag"-*.json "$out/results/train-$table"-"$env"-*.json "$figures/data/"
 }
