@@ -61,18 +61,11 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
 
 say() { echo "[$(date +%H:%M:%S)] $*" >&2; }
-# status FIELD DIR: a field of DIR/status.json.
-status() { "$python" -c 'import json, sys; print(json.load(open(sys.argv[2] + "/status.json")).get(sys.argv[1]))' "$1" "$2"; }
 
-# budget_reached RUN: "time" when the run's wall_seconds reached its time budget, else "steps".
+# budget_reached RUN: "steps" when the run's total_env_steps reached its step budget, else "time".
 budget_reached() {
-  "$python" - "$1" <<'EOF2'
-import json, sys
-from sfl_cli.train import parse_duration
-status = json.load(open(sys.argv[1] + "/status.json"))
-budget = parse_duration(status["time_budget"] or "")
-print("time" if budget is not None and status["wall_seconds"] >= budget else "steps")
-EOF2
+  "$python" -c 'import json, sys; status = json.load(open(sys.argv[1] + "/status.json")); budget = status["step_budget"]
+print("steps" if budget is not None and status["total_env_steps"] >= budget else "time")' "$1"
 }
 load() { echo "load average $(cut -d' ' -f1-3 /proc/loadavg)"; }
 
