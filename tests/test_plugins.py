@@ -106,6 +106,9 @@ def test_presets_come_from_the_declarations(toy):
         configuration.resolve("toy-line", "fixed-pool", "paper", None, {"pool.size": "0"})
 
 
+# Slow tier: three toy trainings and their evaluations compile for about 40 s; the contract and
+# registration tests above keep the plug-in path in the default suite.
+@pytest.mark.slow
 def test_the_toy_env_end_to_end(toy, run_cli, tmp_path):
     """sample-levels; train with dr, sfl and plr (two seeds: vmapped); then cvar and curves, on the toy env."""
     levels = tmp_path / "toy.parquet"

@@ -84,6 +84,8 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
+# Slow tier: two multi-device programs of their own compile for about a minute.
+@pytest.mark.slow
 def test_devices_and_hosts_equal_one_device(tmp_path):
     """On two (forced host) devices two seeds spread one per device; on two processes joined by
     jax.distributed (one device each) one seed, which cannot spread, splits its env batch across the hosts.
