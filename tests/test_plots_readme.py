@@ -87,8 +87,10 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
         figures = plots / f"laptop-jaxnav-{table}"
         assert {"cvar.png", "dominate.png", "test-set.png", "curves-total_env_steps.png",
                 "curves-wall_seconds.png"} <= {path.name for path in figures.iterdir()}
-        for kind in ("ledger", "cvar", "cvar-difference", "dominate", "test-set", "buffers"):
-            assert tables.make(f"laptop-jaxnav-{table}/{kind}", plots).count("\n") == 2 + 3, kind  # 3 methods
+        # a row per method (DR, PLR, SFL), or per method against SFL
+        for kind, rows in (("ledger", 3), ("cvar", 3), ("cvar-difference", 2), ("dominate", 2), ("test-set", 3),
+                           ("buffers", 3)):
+            assert tables.make(f"laptop-jaxnav-{table}/{kind}", plots).count("\n") == 2 + rows, kind
     status = json.loads((tmp_path / "steps" / "jaxnav-dr" / "status.json").read_text())
     assert status["total_env_steps"] >= 1_000_000  # the quick step budget
     assert tables.make("laptop-jaxnav-steps/score-analysis", plots).startswith("| score |")
