@@ -2,8 +2,8 @@
 # The paper's findings at laptop scale, compute-matched by the ledger, with the sfl CLI only (SPEC §5, §6;
 # paper §4.2, §6; plots/README.md).
 #
-#   experiments/laptop/run.sh            # ~100 min on a 2-core CPU: JaxNav, then Minigrid
-#   experiments/laptop/run.sh --quick    # a few minutes: JaxNav DR, PLR and SFL, tiny budgets, to try it out
+#   experiments/laptop/run.sh            # 55 min on a shared 2-core CPU (2026-12-16): JaxNav, then Minigrid
+#   experiments/laptop/run.sh --quick    # 4.6 min: JaxNav DR, PLR and SFL, tiny budgets, to try it out
 #
 # Every method trains to two budgets, each with 3 seeds in one compiled program: the same --step-budget of
 # total_env_steps (training, scoring and evaluation env steps: the ledger) and the same --time-budget of
