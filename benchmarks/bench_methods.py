@@ -19,7 +19,7 @@ import time
 
 import jax
 
-from sfl_cli import config as configuration, curricula, runs, train
+from sfl_cli import config as configuration, curricula, plan, runs, train
 
 
 def measure(env: str, method: str, updates: int) -> dict:
@@ -32,10 +32,10 @@ def measure(env: str, method: str, updates: int) -> dict:
         wall = time.perf_counter() - started
         rows = runs.read_metrics(run_dir)[2:]
     seconds = sum(row["time_update"] + row["time_refresh"] for row in rows)
-    steps = train.env_steps_per_update(config) * len(rows)
+    steps = plan.env_steps_per_update(config) * len(rows)
     # PLR family: the buffer fills first (every update new levels: a robust method takes no step then)
     full = [row for row in rows if row.get("buffer_size", 0) >= config.get("plr", {}).get("capacity", 1)]
-    return {"method": method, "steps_per_update": train.env_steps_per_update(config), "steps_per_second": steps / seconds,
+    return {"method": method, "steps_per_update": plan.env_steps_per_update(config), "steps_per_second": steps / seconds,
             "seconds_per_update": seconds / len(rows), "wall_seconds": wall,
             "seconds_per_update_buffer_full": (sum(row["time_update"] for row in full) / len(full)) if full else None}
 

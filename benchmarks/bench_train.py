@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 
 from sfl_cli import config as configuration
-from sfl_cli import envs, train
+from sfl_cli import envs, plan, train
 from sfl_cli.agents import networks
 from sfl_cli.envs.jaxnav.dynamics import obs_size
 
@@ -147,7 +147,7 @@ def measure(config: dict, updates: int, refreshes: int, peak: float) -> dict:
     states, _ = jax.block_until_ready(update(states))  # warm-up, untimed
     t_update, states = best_time(update, states, updates)
     ppo, seeds = config["ppo"], config["seeds"]
-    steps = train.env_steps_per_update(config)
+    steps = plan.env_steps_per_update(config)
     forward = env_flops(trainer, config)
     per_step = forward * (1 + 3 * ppo["epochs"] + 1 / ppo["num_steps"])
     rate = steps * seeds / t_update
@@ -197,7 +197,7 @@ def measure_phases(config: dict, calls: int, peak: float) -> dict:
     t_rollout = timed(lambda: rollout_fn(states))
     t_ppo = timed(lambda: ppo_fn(states, begun, collected))
     ppo, seeds = config["ppo"], config["seeds"]
-    steps = train.env_steps_per_update(config) * seeds
+    steps = plan.env_steps_per_update(config) * seeds
     forward = env_flops(trainer, config)
     rollout_flops = forward * steps * (1 + 1 / ppo["num_steps"])
     ppo_flops = forward * steps * 3 * ppo["epochs"]

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from sfl_cli import curricula, runs, train
+from sfl_cli import curricula, plan, runs, train
 from sfl_cli.agents import ppo
 from train_support import tiny, tiny_cli_sets
 
@@ -86,11 +86,11 @@ def test_resuming_can_move_or_remove_a_budget(tmp_path):
     run's own, and the history records what the resume changed."""
     config = tiny("minigrid", "dr", **{"run.step_budget": 2 * TRAIN_STEPS, "run.time_budget": "1h"})
     runs.create(tmp_path, config)
-    assert train.resume_config(tmp_path, step_budget=5 * TRAIN_STEPS)["run"]["step_budget"] == 5 * TRAIN_STEPS
-    removed = train.resume_config(tmp_path, step_budget=0)
+    assert plan.resume_config(tmp_path, step_budget=5 * TRAIN_STEPS)["run"]["step_budget"] == 5 * TRAIN_STEPS
+    removed = plan.resume_config(tmp_path, step_budget=0)
     assert removed["run"]["step_budget"] is None and removed["run"]["time_budget"] == "1h"
     assert removed["history"][-1]["options"] == {"step_budget": 0}
-    assert train.resume_config(tmp_path, time_budget="")["run"] == {**config["run"], "time_budget": ""}
+    assert plan.resume_config(tmp_path, time_budget="")["run"] == {**config["run"], "time_budget": ""}
 
 
 def test_only_a_resume_may_give_a_step_budget_of_0(run_cli, tmp_path):

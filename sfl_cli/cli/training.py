@@ -79,7 +79,7 @@ def train(
     import time
 
     from sfl_cli import config as configuration
-    from sfl_cli import distributed, memory, runs, trackers
+    from sfl_cli import distributed, memory, plan, runs, trackers
     from sfl_cli import train as training
 
     lowest = 0 if resume is not None else 1  # resuming, 0 removes the budget
@@ -103,7 +103,7 @@ def train(
         if refused:
             raise SflError(f"--resume continues {resume} as it was configured; {refused[0]} would change what the run "
                            f"is (only --updates, --time-budget and --step-budget may change); start a new run instead")
-        config = training.resume_config(resume, updates, time_budget, step_budget)
+        config = plan.resume_config(resume, updates, time_budget, step_budget)
         trackers.require(config.get("trackers", {}).get("backends", []))
         run_dir = resume
     else:
@@ -117,7 +117,7 @@ def train(
         if score is not None:
             overrides[configuration.score_key(method)] = score
         if time_budget is not None:
-            training.parse_duration(time_budget)
+            plan.parse_duration(time_budget)
             overrides["run.time_budget"] = time_budget
         if step_budget is not None:
             overrides["run.step_budget"] = str(step_budget)
@@ -128,7 +128,7 @@ def train(
             raise SflError("--log-project and --log-group name where --log wandb goes; add --log wandb")
         run_dir = out or Path("runs") / f"{env}-{method}-{time.strftime('%Y%m%d-%H%M%S')}"
     if dry_run:
-        cost = training.cost_per_update(config)
+        cost = plan.cost_per_update(config)
         shown = {key: value for key, value in config.items() if key != "versions"}
         device_memory = memory.estimate(shown)
         if as_json:
