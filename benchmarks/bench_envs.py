@@ -7,7 +7,7 @@ and JaxNav's LiDAR against exact geometry.
 References (`pip install -e .[bench]`):
 - minigrid: JaxUED's `Maze`, with auto-replay (the same level again) and auto-reset (a fresh random
   level, 60 walls).
-- jaxnav (1 robot), jaxnav-multi (4 robots): JaxMARL's `JaxNav`, configured with every SPEC §3.1
+- jaxnav (1 robot), jaxnav-multi (4 robots): JaxMARL's `JaxNav`, configured with every paper §3 and Appendix A
   constant explicitly (its defaults changed in 2025), with auto-reset (ours: `rollout.step(...,
   restart="reset")`, theirs: `step`, which resets to a fresh random level) and without restarts (ours:
   `env.step` vmapped, theirs: `step_env`). Actions: uniform in [0, max_v] x [-max_w, max_w] per robot,
@@ -21,7 +21,7 @@ The LiDAR comparison (jaxnav suites, or `--lidar`): random 11x11 maps from our l
 random free cells (at least half a robot side from the cell's edges) with random headings; each
 implementation's readings are compared with the exact float64 ranges (benchmarks/lidar_reference.py)
 at its own beam angles (ours: -π + 2πk/200; JaxMARL's: linspace(-π, π, 200)), against the 0.06 m
-tolerance of SPEC §3.1.
+tolerance of paper §3 and Appendix A.
 """
 
 from __future__ import annotations
@@ -46,11 +46,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lidar_reference import exact_ranges
 
 NO_RESTART = "none"
-LIDAR_TOLERANCE = 0.06  # metres, SPEC §3.1
+LIDAR_TOLERANCE = 0.06  # metres, paper §3 and Appendix A
 
-# SPEC §3.1, written out rather than read from our defaults, so that both implementations are pinned to
+# paper §3 and Appendix A, written out rather than read from our defaults, so that both implementations are pinned to
 # the spec (and ours is checked against it below).
-JAXNAV_SPEC = {
+JAXNAV_PAPER = {
     "height": 11, "width": 11, "fill": 0.6, "num_beams": 200, "max_range": 6.0, "min_range": 0.0,
     "range_resolution": 0.05, "dt": 0.1, "max_steps": 500, "max_v": 1.0, "max_w": 0.6, "max_v_acc": 1.0,
     "max_w_acc": 1.0, "robot_side": 0.5, "goal_radius": 0.3, "progress_weight": 0.25, "goal_reward": 4.0,
@@ -169,9 +169,9 @@ def jaxued_minigrid(restart: str):
 def ours_jaxnav_env(name: str):
     env = envs.make(name)
     params = env.default_params
-    mismatch = {k: (getattr(params, k, "missing"), v) for k, v in JAXNAV_SPEC.items() if getattr(params, k, None) != v}
+    mismatch = {k: (getattr(params, k, "missing"), v) for k, v in JAXNAV_PAPER.items() if getattr(params, k, None) != v}
     if params.num_agents != JAXNAV_AGENTS[name] or mismatch:
-        raise SystemExit(f"our {name} defaults differ from SPEC §3.1 (ours, spec): {mismatch}")
+        raise SystemExit(f"our {name} defaults differ from the paper §3 and Appendix A (ours, spec): {mismatch}")
     return env, params
 
 
@@ -208,8 +208,8 @@ def ours_jaxnav(name: str):
 
 
 def jaxmarl_config(num_agents: int) -> dict:
-    """Every JaxMARL JaxNav constructor argument, set to SPEC §3.1 (the paper's configuration)."""
-    s = JAXNAV_SPEC
+    """Every JaxMARL JaxNav constructor argument, set to paper §3 and Appendix A (the paper's configuration)."""
+    s = JAXNAV_PAPER
     half = s["robot_side"] / 2
     return {
         "num_agents": num_agents,
@@ -299,7 +299,7 @@ def jaxmarl_jaxnav(name: str):
             obs, state, reward, dones, _ = jax.vmap(step_fn)(keys, state, per_agent)
             return state, dones["__all__"], (obs, reward)
 
-        return init, step, box_actions(num_agents, JAXNAV_SPEC["max_v"], JAXNAV_SPEC["max_w"])
+        return init, step, box_actions(num_agents, JAXNAV_PAPER["max_v"], JAXNAV_PAPER["max_w"])
 
     return make
 
@@ -361,7 +361,7 @@ def jaxmarl_scans(occupancy, pos, theta):
 def lidar_comparison(num_poses: int) -> None:
     from sfl_cli.envs.jaxnav import lidar
 
-    s = JAXNAV_SPEC
+    s = JAXNAV_PAPER
     for num_agents in (1, 4):
         jaxmarl_env(num_agents)  # its configuration, printed once, before the table
     print(f"\nLiDAR vs exact geometry (float64 brute force), {s['num_beams']} beams, max range {s['max_range']} m, "

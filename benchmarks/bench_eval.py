@@ -11,7 +11,7 @@ parallel, in chunks of `--actors` actors. A first call on the same shapes compil
 best of `--repeats` timed calls is reported as level-episodes per second (one episode on one level).
 
 The full protocol per training seed is pass A on 10,000 levels plus pass B on the worst 50% (the
-largest α < 100 in SPEC §5's lists): 1.5 × 10,000 × episodes level-episodes; its estimated time is that
+largest α < 100 in paper §6's lists): 1.5 × 10,000 × episodes level-episodes; its estimated time is that
 count over the measured rate. An untrained policy's episodes are not a trained one's: in Minigrid it
 rarely finds the goal and most episodes run to the 250-step limit (close to the worst case); in JaxNav
 it crashes early, so a trained policy's longer episodes will be slower. Read the estimate as an order

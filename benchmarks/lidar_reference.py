@@ -1,4 +1,4 @@
-"""Exact 2-D LiDAR geometry in float64 numpy, for checking implementations against (SPEC §3.1).
+"""Exact 2-D LiDAR geometry in float64 numpy, for checking implementations against (paper §3 and Appendix A).
 
 Brute force, no grid traversal: every beam is intersected with every occupied cell (a unit box) and
 with every other robot (a square in that robot's frame) by the slab test, and the nearest entry wins.

@@ -1,4 +1,4 @@
-"""The one level-set store: a batch of levels as a Parquet file, one row per level (SPEC §9).
+"""The one level-set store: a batch of levels as a Parquet file, one row per level (docs/python-api.md).
 
 Columns: the env's level columns, `level_id`, `solvable`, the env's metrics, and any extra columns
 (e.g. `name`). The schema metadata key `sfl` holds JSON with the format version, the env name and

@@ -353,7 +353,7 @@ class Trainer:
         return outcomes.success(), outcomes.returns.mean(axis=1), outcomes.env_steps
 
     def probe_statistics(self, params, key, levels, valid, prefix: str = "probe"):
-        """Success and learnability (SPEC §1: summed over agents) of the policy `params` on `levels`, each
+        """Success and learnability (paper §4.1–4.3: summed over agents) of the policy `params` on `levels`, each
         played `probe.episodes` episodes to completion, mean and median over the `valid` levels ->
         ({prefix}_success_mean, _median, {prefix}_learnability_mean, _median; env steps)."""
         outcomes = rollout.level_outcomes(self.env, self.env_params, self.policy, params, key, levels,

@@ -1,4 +1,4 @@
-"""The PLR level buffer against weights and insert outcomes worked out by hand (SPEC §2)."""
+"""The PLR level buffer against weights and insert outcomes worked out by hand (paper §2.2 and JaxUED)."""
 
 import dataclasses
 import math
@@ -186,7 +186,7 @@ def test_update_sets_scores_and_extras_last_one_wins():
 # --- the O(C) draws and inserts against today's semantics, recomputed from scratch (a sort) each time --
 
 def reference_replay_weights(settings, stored):
-    """P of SPEC §2 straight from its definition: sort the filled slots' scores (ties: lower slot first)."""
+    """P of paper §2.2 and JaxUED straight from its definition: sort the filled slots' scores (ties: lower slot first)."""
     capacity = settings.capacity
     mask = jnp.arange(capacity) < stored.size
     order = jnp.argsort(-jnp.where(mask, stored.scores, -jnp.inf), stable=True)

@@ -1,4 +1,4 @@
-"""Presets hold the published settings (SPEC §1, §4); overrides are checked."""
+"""Presets hold the published settings (paper §4.1–4.3; paper Appendix C); overrides are checked."""
 
 import pytest
 

@@ -1,4 +1,4 @@
-"""Evaluation (SPEC §5): the two-pass CVaR estimator and heatmaps on constructed tables (hand-worked),
+"""Evaluation (paper §6): the two-pass CVaR estimator and heatmaps on constructed tables (hand-worked),
 episodes that run to completion, pass independence, the per-level cache, and `sfl cvar`, `sfl dominate`
 and `sfl eval` end to end on tiny trained runs."""
 

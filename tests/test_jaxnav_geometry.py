@@ -124,7 +124,7 @@ def test_ranges_match_brute_force_on_random_poses(scan):
         exact = scan(occupancy, pos, theta, active=(True, True))
         published = scan(occupancy, pos, theta, active=(True, True), kind="published")
         assert np.abs(exact - reference).max() < 1e-4
-        assert np.abs(published - reference).max() <= 0.06  # SPEC: within 0.06 m of the geometry
+        assert np.abs(published - reference).max() <= 0.06  # paper Appendix A: within 0.06 m of the geometry
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The Minigrid maze's episodes (SPEC §3.2) against answers worked out by hand: observations, actions,
+"""The Minigrid maze's episodes (paper Appendix B; JaxUED's maze) against answers worked out by hand: observations, actions,
 the goal, the time limit, and auto-replay / auto-reset through the rollout engine.
 
 Levels are written in the text format: `#` wall, `.` empty, `G` goal, `>` `v` `<` `^` the agent facing

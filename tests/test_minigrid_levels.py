@@ -1,4 +1,4 @@
-"""Minigrid levels (SPEC §3.2) against answers worked out by hand: solvability and shortest paths,
+"""Minigrid levels (paper Appendix B; JaxUED's maze) against answers worked out by hand: solvability and shortest paths,
 random levels, the mutator, the renderer and the text format.
 
 Levels are written in the text format: `#` wall, `.` empty, `G` goal, `>` `v` `<` `^` the agent facing

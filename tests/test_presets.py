@@ -1,6 +1,6 @@
 """`--preset paper-table` against the paper's "Learning Hyperparameters" table (Appendix, Table
 `table:ppo-hyperparams`), cell by cell for every env and method it covers; and each place where `paper`
-(the published code: SPEC §1, §2, §4) differs from it, one by one."""
+(the published code: paper §4.1–4.3; paper §2.2 and JaxUED; paper Appendix C) differs from it, one by one."""
 
 import pytest
 
@@ -68,7 +68,7 @@ NOT_SETTINGS = {
                                    "(tests/test_agents.py::test_clipped_losses_hand_worked)",
     ("PPO", "return normalisation"): "ppo.loss_fn never normalises returns (only advantages, per minibatch)",
 }
-# The network rows describe JaxNav's and XLand's networks; Minigrid's (blank there) is JaxUED's, SPEC §4
+# The network rows describe JaxNav's and XLand's networks; Minigrid's (blank there) is JaxUED's, paper Appendix C
 # (conv 16, direction Dense 5, LSTM 256, heads 32), in every preset: test_minigrid_network_is_jaxueds.
 NOT_COVERED = {("PPO", "Fully-connected dimension size", "minigrid"), ("PPO", "Hidden dimension size", "minigrid")}
 
@@ -186,31 +186,31 @@ def test_paper_table_preset_holds_the_table(env, method):
     assert cells_that_differ(configuration.preset(env, method, "paper-table"), env, method) == {}
 
 
-# Each cell where the published code (`--preset paper`, SPEC §1, §2, §4) differs from the table:
+# Each cell where the published code (`--preset paper`, paper §4.1–4.3; paper §2.2 and JaxUED; paper Appendix C) differs from the table:
 # (section, parameter, env) -> (the methods, the published value, why).
 JAXNAV_DIFFERENCES = {
-    ("PPO", "Adam learning rate"): (PPO_ALL, 2.5e-4, "SPEC §4: 2.5e-4 (table says 2.4e-4)"),
-    ("PLR", "Buffer size K"): (PLR_ONLY, 4000, "SPEC §2: published PLR buffer 4000 for both envs"),
-    ("PLR", "k"): (PLR_ONLY, 1, "SPEC §2: published top-k with k = 1"),
-    ("ACCEL", "Number of Edits"): (ACCEL_METHODS, 20, "SPEC §2: JaxNav 5 (paper) / 20 (published)"),
-    ("ACCEL", "Buffer size K"): (ACCEL_METHODS, 4000, "SPEC §2: ACCEL shares PLR's published buffer"),
-    ("ACCEL", "Prioritisation"): (ACCEL_METHODS, "Top K", "SPEC §2: published top-k"),
+    ("PPO", "Adam learning rate"): (PPO_ALL, 2.5e-4, "the published code: 2.5e-4 (table says 2.4e-4)"),
+    ("PLR", "Buffer size K"): (PLR_ONLY, 4000, "the published code: published PLR buffer 4000 for both envs"),
+    ("PLR", "k"): (PLR_ONLY, 1, "the published code: published top-k with k = 1"),
+    ("ACCEL", "Number of Edits"): (ACCEL_METHODS, 20, "the published code: JaxNav 5 (paper) / 20 (published)"),
+    ("ACCEL", "Buffer size K"): (ACCEL_METHODS, 4000, "the published code: ACCEL shares PLR's published buffer"),
+    ("ACCEL", "Prioritisation"): (ACCEL_METHODS, "Top K", "the published code: published top-k"),
     ("ACCEL", "Temperature beta"): (ACCEL_METHODS, NA, "top-k has no temperature"),
-    ("SFL", "Rollout Length L"): (("sfl",), 1000, "SPEC §1: L 1000 (paper table: 2000)"),
-    ("SFL", "Sample Ratio rho"): (("sfl",), 0.5, "SPEC §1: ρ 0.5 (paper table: 1.0)"),
+    ("SFL", "Rollout Length L"): (("sfl",), 1000, "the published code: L 1000 (paper table: 2000)"),
+    ("SFL", "Sample Ratio rho"): (("sfl",), 0.5, "the published code: ρ 0.5 (paper table: 1.0)"),
 }
 PUBLISHED_DIFFERENCES = {
     **{(section, parameter, env): difference for env in ("jaxnav", "jaxnav-multi")
        for (section, parameter), difference in JAXNAV_DIFFERENCES.items()},
-    ("PPO", "Adam learning rate", "minigrid"): (PPO_ALL, 2.5e-4, "SPEC §4: Minigrid lr 2.5e-4"),
-    ("PLR", "Buffer size K", "minigrid"): (PLR_ONLY, 4000, "SPEC §2: published PLR buffer 4000"),
-    ("PLR", "Prioritisation", "minigrid"): (PLR_ONLY, "Top K", "SPEC §2: published top-k"),
+    ("PPO", "Adam learning rate", "minigrid"): (PPO_ALL, 2.5e-4, "the published code: Minigrid lr 2.5e-4"),
+    ("PLR", "Buffer size K", "minigrid"): (PLR_ONLY, 4000, "the published code: published PLR buffer 4000"),
+    ("PLR", "Prioritisation", "minigrid"): (PLR_ONLY, "Top K", "the published code: published top-k"),
     ("PLR", "Temperature beta", "minigrid"): (PLR_ONLY, NA, "top-k has no temperature"),
-    ("PLR", "k", "minigrid"): (PLR_ONLY, 1, "SPEC §2: published top-k with k = 1 (the table: rank, no k)"),
-    ("ACCEL", "Buffer size K", "minigrid"): (ACCEL_METHODS, 4000, "SPEC §2: published buffer 4000"),
-    ("ACCEL", "Prioritisation", "minigrid"): (ACCEL_METHODS, "Top K", "SPEC §2: published top-k"),
+    ("PLR", "k", "minigrid"): (PLR_ONLY, 1, "the published code: published top-k with k = 1 (the table: rank, no k)"),
+    ("ACCEL", "Buffer size K", "minigrid"): (ACCEL_METHODS, 4000, "the published code: published buffer 4000"),
+    ("ACCEL", "Prioritisation", "minigrid"): (ACCEL_METHODS, "Top K", "the published code: published top-k"),
     ("ACCEL", "Temperature beta", "minigrid"): (ACCEL_METHODS, NA, "top-k has no temperature"),
-    ("SFL", "Update Period T", "xland"): (("sfl",), 1, "SPEC §1: XLand's published T is 1 (paper table: 4)"),
+    ("SFL", "Update Period T", "xland"): (("sfl",), 1, "the published code: XLand's published T is 1 (paper table: 4)"),
 }
 
 
@@ -224,7 +224,7 @@ def test_paper_preset_differs_from_the_table_only_where_documented(env, method):
 
 
 def test_minigrid_network_is_jaxueds():
-    """The table's network rows (Dense 512, hidden 512) are JaxNav's; Minigrid's network is JaxUED's (SPEC §4)."""
+    """The table's network rows (Dense 512, hidden 512) are JaxNav's; Minigrid's network is JaxUED's (paper Appendix C)."""
     for preset in ("paper", "paper-table"):
         for method in PPO_ALL:
             network = configuration.preset("minigrid", method, preset)["network"]

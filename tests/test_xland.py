@@ -1,4 +1,4 @@
-"""XLand-Minigrid (SPEC §3.3): rulesets drawn with the high-3m recipe, as levels in xminigrid's encoding.
+"""XLand-Minigrid (paper §7.4 and Appendix B): rulesets drawn with the high-3m recipe, as levels in xminigrid's encoding.
 
 Checked against: a line-by-line Python port of xminigrid's generator (statistics), xminigrid's own goal
 and rule classes (the encoding), xminigrid's own environment (dynamics, step by step), hand-worked

@@ -1,4 +1,4 @@
-"""XLand meta-RL (SPEC §3.3, §4): trials (the recurrent state and the previous action and reward carried
+"""XLand meta-RL (paper §7.4 and Appendix B; paper Appendix C): trials (the recurrent state and the previous action and reward carried
 across a trial's episodes), chunked meta-updates, the XLand network and presets, and `sfl train` (dr, plr,
 sfl) and `sfl cvar` end to end.
 

@@ -1,4 +1,4 @@
-"""The learning agent (SPEC §4): action distributions, recurrent actor-critics, and PPO's loss and update."""
+"""The learning agent (paper Appendix C): action distributions, recurrent actor-critics, and PPO's loss and update."""
 
 from sfl_cli.agents.distributions import Categorical, DiagGaussian
 from sfl_cli.agents.networks import (

@@ -1,4 +1,4 @@
-"""Recurrent actor-critics of the published experiments (SPEC §4), time-major.
+"""Recurrent actor-critics of the published experiments (paper Appendix C), time-major.
 
 Every network maps `(hidden [B...], obs [T, B...], resets bool [T, B...])` to
 `(new_hidden, distribution over [T, B...], value [T, B...])`. `resets[t]` is True where `obs[t]` is the

@@ -1,4 +1,4 @@
-"""Recurrent PPO (SPEC §4): GAE, the clipped loss, and the epoch × minibatch update.
+"""Recurrent PPO (paper Appendix C): GAE, the clipped loss, and the epoch × minibatch update.
 
 Everything is time-major, `[T, B, ...]`, with B the actors (for multi-agent envs, envs × agents
 flattened into one axis). A minibatch is a set of whole actor sequences, so the network is re-run

@@ -1,4 +1,4 @@
-"""Do regret approximations find the learning frontier? (paper §4.2 and Appendix H; SPEC §6 and §7)
+"""Do regret approximations find the learning frontier? (paper §4.2 and Appendices F and H)
 
 1. Collection: roll a trained checkpoint on random levels in batches (auto-replay) and keep levels per
    success-rate bin ((−inf, 1/B], (1/B, 2/B], …, ((B−1)/B, 1]) until every bin holds `per_bin`, or a bound
@@ -158,7 +158,7 @@ def level_summary(stats: scores.EpisodeStats, values, masks, copies: int) -> dic
     - `mean_return`: the team return averaged over every completed episode of every copy;
     - `maxmc`, `pvl`, `l1_value_loss`: the mean over the copies with a completed episode (a copy without one
       scores −inf and is left out; NaN if no copy has one); `scored_copies` counts them. MaxMC's R_max is the
-      level's (SPEC §2, §6): the highest return over all its copies, per agent;
+      level's (paper §2.2 and JaxUED; paper §4.2 and Appendix F): the highest return over all its copies, per agent;
     - `value_std`: the standard deviation of V over every active step of every copy.
     """
     levels = stats.completed.shape[0] // copies

@@ -1,4 +1,4 @@
-"""sfl score-analysis: regret approximations against success (SPEC §6, §7)."""
+"""sfl score-analysis: regret approximations against success (paper §4.2 and Appendices F and H)."""
 
 from __future__ import annotations
 

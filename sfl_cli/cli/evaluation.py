@@ -1,4 +1,4 @@
-"""sfl cvar, dominate and eval: robustness of trained runs (SPEC §5)."""
+"""sfl cvar, dominate and eval: robustness of trained runs (paper §6)."""
 
 from __future__ import annotations
 
@@ -126,7 +126,7 @@ def cvar(
     levels: Optional[Path] = typer.Option(None, "--levels", help=LEVELS_HELP),
     num_levels: Optional[int] = typer.Option(None, "--num-levels", metavar="N", help=NUM_LEVELS_HELP),
     alphas: List[float] = typer.Option([], "--alpha", help="α in (0, 100]: CVaR over the worst α% of levels "
-                                       "(repeatable). Default per env (SPEC §5): 1 2 5 10 20 50 100; Minigrid adds "
+                                       "(repeatable). Default per env (paper §6): 1 2 5 10 20 50 100; Minigrid adds "
                                        "0.01 0.1, jaxnav-multi 0.1; XLand 1 2 5 10 20 30 ... 90 95 100. The worst "
                                        "α% is the ceil(α·N/100) lowest by "
                                        "pass A (ties in level-set order); α = 100 is the mean pass-A success."),
@@ -152,7 +152,7 @@ def cvar(
                                        "per_level.parquet (run, method, seed, pass, level_id, success, mean_return, "
                                        "episodes) into this directory (created, with its parents, if missing)."),
 ):
-    """CVaR of success at α (SPEC §5), two passes per seed: pass A ranks levels by success over EPISODES
+    """CVaR of success at α (paper §6), two passes per seed: pass A ranks levels by success over EPISODES
     episodes, pass B (independent randomness) measures the worst α% again. Mean ± SE over seeds
     (SE = std(ddof=1)/sqrt(seeds); none for one seed), or with --ci a stratified bootstrap interval.
     Per-level results are cached in RUN/eval/ and reused."""
@@ -278,7 +278,7 @@ def dominate(
                                  "{value, ci}, counts}]}; counts[i][j] = levels with RUN_A's success in bin i and the "
                                  "other run's in bin j; ci is null without --ci."),
 ):
-    """Domination heatmaps (SPEC §5): per-level pass-A success averaged over seeds, RUN_A against each other
+    """Domination heatmaps (paper §6): per-level pass-A success averaged over seeds, RUN_A against each other
     run, the fractions of levels where RUN_A is better, equal or worse, and the probability of improvement
     P(A > B): per level, the fraction of (seed of A, seed of B) pairs where A's success is higher (ties
     count one half), averaged over levels."""
@@ -347,7 +347,7 @@ def evaluate_test_set(
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw success and mean return per level (one bar per "
                                         "run, error bars ± SE or the --ci interval) into this image file."),
 ):
-    """Success and mean return on each hand-designed test level (SPEC §5), mean ± SE over seeds (or a
+    """Success and mean return on each hand-designed test level (paper §6), mean ± SE over seeds (or a
     bootstrap interval over seeds with --ci)."""
     from sfl_cli.evaluate import inputs, testsets
 

@@ -1,4 +1,4 @@
-"""Curricula: small strategies that choose the levels each PPO update trains on (SPEC §1, §2).
+"""Curricula: small strategies that choose the levels each PPO update trains on (paper §4.1–4.3; paper §2.2 and JaxUED).
 A new curriculum is one class (`base.Curriculum`) registered in `sfl_cli.plugins`: a built-in there, a
 plug-in by an entry point of the group `sfl.curricula` (docs/extending.md)."""
 

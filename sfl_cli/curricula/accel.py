@@ -1,4 +1,4 @@
-"""ACCEL and Robust ACCEL (SPEC §2): PLR whose update after each replay update trains on the replayed
+"""ACCEL and Robust ACCEL (paper §2.2 and JaxUED): PLR whose update after each replay update trains on the replayed
 batch edited by the env's mutator (`accel.num_edits` edits per level), scores the children and offers
 them to the buffer. Robust ACCEL applies the PPO step on replay updates only (not on new or mutated
 levels)."""
@@ -16,7 +16,7 @@ from sfl_cli.errors import SflError
 class ACCEL(PLR):
     name = "accel"
     sections = ("plr", "accel")
-    defaults = {**PLR.defaults, "accel": {"num_edits": 20}}  # SPEC §2: 20 edits, as published
+    defaults = {**PLR.defaults, "accel": {"num_edits": 20}}  # paper §2.2 and JaxUED: 20 edits, as published
 
     @classmethod
     def validate_config(cls, config):

@@ -1,4 +1,4 @@
-"""The PLR level buffer (SPEC §2: the semantics of JaxUED's `LevelSampler`) as a pytree and pure functions.
+"""The PLR level buffer (paper §2.2 and JaxUED: the semantics of JaxUED's `LevelSampler`) as a pytree and pure functions.
 
 Slots 0 .. size-1 are filled (an insert goes to slot `size` while the buffer is not full, so the filled
 slots are always a prefix). Empty slots score -inf, so a level scoring -inf is never inserted and never

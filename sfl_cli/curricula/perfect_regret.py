@@ -1,4 +1,4 @@
-"""Perfect Regret, the oracle of SPEC §1: the SFL procedure with score 1 − p (`sfl.score` =
+"""Perfect Regret, the oracle of paper §4.1–4.3: the SFL procedure with score 1 − p (`sfl.score` =
 perfect_regret by default; any SFL score is accepted) on solvable levels only, both the scored
 candidates and the fresh part of every training batch."""
 

@@ -1,4 +1,4 @@
-"""Prioritised Level Replay and Robust PLR (SPEC §2) over the PLR level buffer.
+"""Prioritised Level Replay and Robust PLR (paper §2.2 and JaxUED) over the PLR level buffer.
 
 Each update either trains on `num_envs` fresh random levels, scoring them and offering them to the
 buffer (NEW), or, iff the buffer is full enough and U < replay_prob, on levels drawn from the buffer,
@@ -33,7 +33,7 @@ class PLRState:
 class PLR(Curriculum):
     name = "plr"
     sections = ("plr",)
-    # SPEC §2, the published PLR/ACCEL baseline settings (the same for every env).
+    # paper §2.2 and JaxUED, the published PLR/ACCEL baseline settings (the same for every env).
     defaults = {"plr": dict(capacity=4000, replay_prob=0.5, staleness_coeff=0.3, minimum_fill_ratio=1.0,
                             prioritization="topk", temperature=1.0, topk_k=1, duplicate_check=False, score="maxmc")}
     score_key = "plr.score"

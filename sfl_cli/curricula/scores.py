@@ -1,5 +1,5 @@
-"""Level scores: learnability p(1-p) and the variants the paper studies, from success rates (SPEC §1),
-and the regret approximations MaxMC, PVL and L1 value loss from a rollout (SPEC §2).
+"""Level scores: learnability p(1-p) and the variants the paper studies, from success rates (paper §4.1–4.3),
+and the regret approximations MaxMC, PVL and L1 value loss from a rollout (paper §2.2 and JaxUED).
 
 Every learnability-family score is 0 at p = 0 and p = 1 (`perfect_regret`, 1 − p, is the Perfect Regret
 oracle's score, not one of them); a level with no completed episode has no success rate and scores 0;
@@ -66,7 +66,7 @@ def level_scores(score_fn, successes, completed):
     return jnp.sum(per_agent, axis=-1), rate
 
 
-# --- regret approximations (SPEC §2), from one rollout's values, advantages, rewards and dones ----------
+# --- regret approximations (paper §2.2 and JaxUED), from one rollout's values, advantages, rewards and dones ----------
 
 @struct.dataclass
 class EpisodeStats:
@@ -118,7 +118,7 @@ def max_mc(stats: EpisodeStats, max_return):
 
 
 def learnability_from_stats(stats: EpisodeStats, score_fn=learnability):
-    """The learnability family from the same rollout (summed over agents, 0 without an episode, SPEC §1)."""
+    """The learnability family from the same rollout (summed over agents, 0 without an episode, paper §4.1–4.3)."""
     return level_scores(score_fn, stats.successes, stats.completed)[0]
 
 
@@ -127,7 +127,7 @@ REGRET_SCORES = ("maxmc", "pvl", "l1")
 
 def from_stats(name: str, stats: EpisodeStats, max_return):
     """Score `name` (a regret score or any name `get` knows) of each env of a rollout, -inf on envs without
-    a completed episode (for buffer insertion, SPEC §2). `max_return` [B, A] is used by MaxMC only."""
+    a completed episode (for buffer insertion, paper §2.2 and JaxUED). `max_return` [B, A] is used by MaxMC only."""
     if name == "maxmc":
         return max_mc(stats, max_return)
     if name == "pvl":

@@ -1,4 +1,4 @@
-"""Sampling For Learnability (SPEC §1, paper Alg. 1-2).
+"""Sampling For Learnability (paper §4.3, Alg. 1-2).
 
 Every `refresh_every` updates: sample `num_levels` fresh random levels, roll the current stochastic
 policy on each for `rollout_steps` steps (auto-replay, at most `max_episodes` completed episodes
@@ -44,7 +44,7 @@ def mix(key, buffer_levels, fresh_levels, num_from_buffer: int, order=None):
 
 class SFL(Curriculum):
     name = "sfl"
-    sections = ("sfl",)  # every setting is the env's (SPEC §1: they differ by env)
+    sections = ("sfl",)  # every setting is the env's (paper §4.1–4.3: they differ by env)
     score_key = "sfl.score"
     accepted_scores = ALL_SCORES
 

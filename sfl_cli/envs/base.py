@@ -1,4 +1,4 @@
-"""The one environment interface every curriculum, rollout and evaluation talks to (SPEC §9).
+"""The one environment interface every curriculum, rollout and evaluation talks to (docs/python-api.md).
 
 An environment is a stateless object whose methods are pure functions of explicit pytrees: a `Level`
 (what a curriculum chooses), a `State` (one episode in progress) and `Params` (static settings, a flax

@@ -1,4 +1,4 @@
-"""CVaR of success (SPEC §5), the paper's risk measure, by two independent passes per training seed.
+"""CVaR of success (paper §6), the paper's risk measure, by two independent passes per training seed.
 
 Pass A rolls E episodes on every level; levels are ranked by pass-A success (ascending; ties keep the
 level set's order); the worst α% are the first ceil(α·N/100) of that ranking (at least one level, so
@@ -119,7 +119,7 @@ def _resampled_seed(results: SeedResults, alphas, resampling: statistics.Stratif
 
 def evaluate(runs, level_set, alphas, episodes: int, track=None, bootstrap: statistics.Bootstrap | None = None,
              reference: int | None = None) -> tuple[dict, list]:
-    """The two-pass protocol for every run and seed -> (the SPEC §9 `cvar` object, the per-level
+    """The two-pass protocol for every run and seed -> (the docs/python-api.md `cvar` object, the per-level
     result tables of every run seed). Results come from and go to each run's cache. With `bootstrap`,
     every {mean, se, per_seed} gains its interval (`statistics.Bootstrap.fields`) and each run says what
     its interval resamples (`ci_over`); with `reference` (an index into `runs`), `differences` holds every

@@ -1,4 +1,4 @@
-"""Domination heatmaps (SPEC §5): per-level success of run A (x) against each other run (y), averaged
+"""Domination heatmaps (paper §6): per-level success of run A (x) against each other run (y), averaged
 over each run's seeds, on pass A of the CVaR protocol (the same cached results `sfl cvar` writes); and
 the probability of improvement P(A > B) (Agarwal et al., 2021): for each level, the fraction of (seed of
 A, seed of B) pairs where A's pass-A success is higher, ties counting one half, averaged over levels,

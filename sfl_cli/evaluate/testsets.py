@@ -1,4 +1,4 @@
-"""Hand-designed test levels (SPEC §5): success and mean return on each named level, E episodes each.
+"""Hand-designed test levels (paper §6): success and mean return on each named level, E episodes each.
 
 The one test-set loader. Named sets are the env's declaration `Environment.test_sets` (Minigrid's
 `holdout` mazes; JaxNav's `single` and `multi` maps, either serving a `jaxnav` or a `jaxnav-multi`

@@ -1,4 +1,4 @@
-"""JaxNav: LiDAR robot navigation on grid maps, single- and multi-agent (SPEC §3.1).
+"""JaxNav: LiDAR robot navigation on grid maps, single- and multi-agent (paper §3 and Appendix A).
 
 Both envs share one code path with a leading agent axis A: observations float32 [A, 205], actions
 float32 [A, 2] target (v, w), reward float32 [A], `done` one bool for the episode, and info["success"],
@@ -32,7 +32,7 @@ class JaxNav(base.Environment):
     Params = Params
     Level = Level
 
-    # SPEC §1, §4: the published settings (the SFL repository's JaxNav network).
+    # paper §4.1–4.3; paper Appendix C: the published settings (the SFL repository's JaxNav network).
     defaults = {
         "ppo": dict(num_envs=256, num_steps=512, chunk_steps=None, updates=2250, epochs=4, minibatches=4, lr=2.5e-4,
                     adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99,
@@ -56,7 +56,7 @@ class JaxNav(base.Environment):
                 "network.head_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 2000, "sfl.refresh_every": 25,
                 "sfl.buffer_size": 32, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 25,
                 "probe.levels": 64, "probe.every": 100},
-        # PLR scores a level only from completed episodes (SPEC §2): its cpu rollouts cover an episode limit.
+        # PLR scores a level only from completed episodes (paper §2.2 and JaxUED): its cpu rollouts cover an episode limit.
         "cpu:plr": {"ppo.num_steps": 512},
     }
     # JaxNav's maps (one file): the single-robot ones read as `jaxnav` levels, the multi-robot ones as the

@@ -1,5 +1,5 @@
 """JaxNav episodes: differential-drive robots, exact square collisions, rewards and observations
-(SPEC §3.1). One code path serves one robot and many: every per-agent quantity has a leading [A] axis.
+(paper §3 and Appendix A). One code path serves one robot and many: every per-agent quantity has a leading [A] axis.
 
 Per-agent termination as in the published multi-agent code: a robot that collides freezes (and stays
 an obstacle), a robot that arrives keeps moving (and can still collide), and the episode ends when

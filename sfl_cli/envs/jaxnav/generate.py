@@ -1,4 +1,4 @@
-"""Random JaxNav levels, solvability, shortest paths and ACCEL's mutator (SPEC §3.1)."""
+"""Random JaxNav levels, solvability, shortest paths and ACCEL's mutator (paper §3 and Appendix A)."""
 
 from __future__ import annotations
 

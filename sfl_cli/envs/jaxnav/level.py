@@ -1,5 +1,5 @@
 """JaxNav levels: the pytree, the published parameters, the hand-designed test maps and the Arrow
-columns (SPEC §3.1, §9).
+columns (paper §3 and Appendix A; docs/python-api.md).
 
 Geometry: 1 m cells, positions in metres with the origin at the outer corner of cell (0, 0), so the
 centre of cell (x, y) is (x + 0.5, y + 0.5); the occupancy grid is indexed [y, x].
@@ -30,7 +30,7 @@ from sfl_cli.errors import SflError
 
 @struct.dataclass
 class Params:
-    """The published JaxNav settings (SPEC §3.1). All static: they fix shapes or are constants."""
+    """The published JaxNav settings (paper §3 and Appendix A). All static: they fix shapes or are constants."""
 
     height: int = struct.field(pytree_node=False, default=11)  # grid cells, wall border included
     width: int = struct.field(pytree_node=False, default=11)
@@ -155,7 +155,7 @@ def test_map_levels(maps: list[TestMap], params: Params) -> Level:
     return stack_levels([make_level(m.occupancy, m.start[:, :2], m.start[:, 2], m.goal, params) for m in maps])
 
 
-# --- Arrow columns (SPEC §9): the real map and the real agents only, so rows have varying lengths ----
+# --- Arrow columns (docs/python-api.md): the real map and the real agents only, so rows have varying lengths ----
 LEVEL_COLUMNS = ["map", "map_height", "map_width", "num_agents", "start_pos", "start_theta", "goal_pos"]
 
 

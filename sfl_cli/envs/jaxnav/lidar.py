@@ -1,6 +1,6 @@
 """Exact LiDAR: ray-grid traversal against wall cells and ray-square intersection against robots.
 
-The published code marched 120 samples per beam and so stepped through wall corners (SPEC §3.1). Here
+The published code marched 120 samples per beam and so stepped through wall corners (paper §3 and Appendix A). Here
 a beam's hit is the first point where it enters an occupied cell, found row by row: within a grid row
 the beam covers one interval of x, and the first wall cell it meets there is the lowest set bit, at or
 beyond the entry column, of that row's occupancy packed into integers. Only the ceil(max_range) + 1

@@ -1,4 +1,4 @@
-"""The Minigrid maze of the paper's Minigrid experiments (JaxUED's `Maze` semantics, SPEC §3.2)."""
+"""The Minigrid maze of the paper's Minigrid experiments (JaxUED's `Maze` semantics, paper Appendix B, JaxUED's maze)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ class MinigridMaze(base.Environment):
     Params = Params
     Level = Level
 
-    # SPEC §1, §4: the published settings (JaxUED's maze PLR network; SFL's `score_batch` levels are rolled
+    # paper §4.1–4.3; paper Appendix C: the published settings (JaxUED's maze PLR network; SFL's `score_batch` levels are rolled
     # out at once during collection).
     defaults = {
         "ppo": dict(num_envs=256, num_steps=256, chunk_steps=None, updates=4500, epochs=4, minibatches=4, lr=2.5e-4,
@@ -47,7 +47,7 @@ class MinigridMaze(base.Environment):
                 "network.lstm_size": 64, "sfl.num_levels": 256, "sfl.rollout_steps": 1000, "sfl.refresh_every": 10,
                 "sfl.buffer_size": 64, "sfl.score_batch": 256, "plr.capacity": 256, "eval.every": 10,
                 "probe.levels": 64, "probe.every": 20},
-        # PLR scores a level only from completed episodes (SPEC §2): like the published num_steps, the cpu
+        # PLR scores a level only from completed episodes (paper §2.2 and JaxUED): like the published num_steps, the cpu
         # rollouts of the PLR methods cover a whole episode limit, so every new level gets a score.
         "cpu:plr": {"ppo.num_steps": 256},
     }

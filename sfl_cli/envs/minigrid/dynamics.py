@@ -1,4 +1,4 @@
-"""Episode dynamics of the Minigrid maze, with exactly the semantics of JaxUED's `Maze` (SPEC §3.2).
+"""Episode dynamics of the Minigrid maze, with exactly the semantics of JaxUED's `Maze` (paper Appendix B; JaxUED's maze).
 
 The state keeps the level as a grid of cell codes padded with VIEW-1 cells of wall, so a move is one
 lookup (off the map reads as wall, as in JaxUED, where the agent is clamped to the map) and the

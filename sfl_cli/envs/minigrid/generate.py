@@ -1,4 +1,4 @@
-"""Random Minigrid levels, solvability and shortest paths, and ACCEL's mutator (SPEC §3.2)."""
+"""Random Minigrid levels, solvability and shortest paths, and ACCEL's mutator (paper Appendix B; JaxUED's maze)."""
 
 from __future__ import annotations
 

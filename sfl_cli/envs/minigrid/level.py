@@ -1,4 +1,4 @@
-"""Minigrid maze levels: the pytree, the published parameters, and the text format (SPEC §3.2)."""
+"""Minigrid maze levels: the pytree, the published parameters, and the text format (paper Appendix B; JaxUED's maze)."""
 
 from __future__ import annotations
 

@@ -1,10 +1,10 @@
-"""XLand-Minigrid (SPEC §3.3): xminigrid's `XLand-MiniGrid-R4-13x13` behind the one env interface.
+"""XLand-Minigrid (paper §7.4 and Appendix B): xminigrid's `XLand-MiniGrid-R4-13x13` behind the one env interface.
 
 A level is a ruleset (goal, rules, initial objects) in xminigrid's encoding; the dynamics are
 xminigrid's own. The four-room layout (door places and colours), the objects' places and the agent's
 pose are drawn by xminigrid at every reset from the reset key, so a level fixes the task, not the map.
 Observations are xminigrid's symbolic 5x5 view, uint8 [5, 5, 2] (tile, colour); image observations
-are off. Success = the goal is achieved. Every ruleset counts as solvable (SPEC §3.3).
+are off. Success = the goal is achieved. Every ruleset counts as solvable (paper §7.4 and Appendix B).
 
 XLand is a meta-RL env (`meta_rl`): training and evaluation roll one trial of consecutive episodes per
 ruleset, with the policy's recurrent state kept and the previous action and reward fed (`sfl_cli.rollout`).
@@ -61,7 +61,7 @@ class XLand(base.Environment):
     Params = Params
     Level = Level
 
-    # SPEC §1, §4 and the paper's table: 298 meta-updates of 8192 envs × 4096 steps, each 128 PPO steps of
+    # paper §4.1–4.3; paper Appendix C and the paper's table: 298 meta-updates of 8192 envs × 4096 steps, each 128 PPO steps of
     # 1 epoch × 16 minibatches on 32 steps; network [16, 256] dense, 1024 hidden. SFL: L = 10 episode limits
     # (10 × 507), refreshed every meta-update, every env trained on the buffer (ρ = 1). PLR: the paper's
     # table (no other published setting), rank prioritisation.
@@ -83,7 +83,7 @@ class XLand(base.Environment):
                 "sfl.rollout_steps": 1014, "sfl.refresh_every": 2, "sfl.buffer_size": 64, "sfl.score_batch": 256,
                 "plr.capacity": 256, "probe.levels": 64, "probe.every": 10},
     }
-    # SPEC §2, §3.3: ACCEL has no ruleset editor, Perfect Regret no solvability check; the paper trains these.
+    # paper §2.2 and JaxUED; paper §7.4 and Appendix B: ACCEL has no ruleset editor, Perfect Regret no solvability check; the paper trains these.
     curricula = ("dr", "plr", "sfl")
     alphas = (1, 2, 5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 95, 100)
     shipped_levels = "xland-10k.parquet"

@@ -1,5 +1,5 @@
 """Rulesets drawn with the recipe of xminigrid's benchmark generator (upstream scripts/ruleset_generator.py,
-SPEC §3.3), in JAX: one ruleset per key, jit- and vmap-able, so training can draw fresh rulesets.
+paper §7.4 and Appendix B), in JAX: one ruleset per key, jit- and vmap-able, so training can draw fresh rulesets.
 
 The recipe: a goal, then a chain of `chain_depth` levels of rules grown as a binary tree from the goal's
 tiles (each tile is pruned, i.e. placed as an initial object, with probability `prune_prob`, or else

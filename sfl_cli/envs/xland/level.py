@@ -1,4 +1,4 @@
-"""XLand-Minigrid levels: a level is a ruleset in xminigrid's own encoding (SPEC §3.3).
+"""XLand-Minigrid levels: a level is a ruleset in xminigrid's own encoding (paper §7.4 and Appendix B).
 
 A `Level` is `xminigrid.types.RuleSet`, so it is fed to xminigrid's environment as it is:
 - `goal` uint8 [5]: goal id, then its arguments (tiles as (tile id, colour id) pairs), zero-padded;
