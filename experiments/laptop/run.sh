@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The paper's findings at laptop scale, compute-matched by the ledger, with the sfl CLI only (SPEC §5, §6;
-# paper §4.2, §6; plots/README.md).
+# The paper's findings at laptop scale, compute-matched by the ledger, with the sfl CLI only (paper §4.2,
+# §6 and Appendix G.3; docs/methods.md; plots/README.md).
 #
 #   experiments/laptop/run.sh            # 55 min on a shared 2-core CPU (2026-12-16): JaxNav, then Minigrid
 #   experiments/laptop/run.sh --quick    # 4.6 min: JaxNav DR, PLR and SFL, tiny budgets, to try it out

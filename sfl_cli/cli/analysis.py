@@ -48,8 +48,14 @@ def score_analysis(
     sample_seed: int = typer.Option(0, "--sample-seed", help="Random seed of level sampling and rollouts."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output directory (default RUN/score-analysis/seed-S; "
                                        "with --buffers ./buffer-analysis, written only with --plot)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout."),
-    plot: bool = typer.Option(False, "--plot", help="Also draw the figures into the output directory."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout (run, seed, env, "
+                                 "method, levels, bins with their counts, and per score its Pearson r, p and n "
+                                 "against success and against return; the same object is written to summary.json). "
+                                 "With --buffers: {runs: [{run, env, method, seeds, updates, learnability_mean, "
+                                 "learnability_median, success_mean, success_median: {mean, std}}], files}."),
+    plot: bool = typer.Option(False, "--plot", help="Also draw scores-vs-success.png and scores-vs-return.png (each "
+                              "score against the target, marginal histograms, linear fit; with --buffers: "
+                              "buffer-analysis.png, each quantity over training) into the output directory."),
 ):
     """Do regret approximations find the learning frontier? Bin levels by success, score them (learnability,
     MaxMC, PVL, L1 value loss, std of V) and correlate each score with success and return (paper §4.2)."""

@@ -347,7 +347,7 @@ def evaluate_test_set(
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw success and mean return per level (one bar per "
                                         "run, error bars ± SE or the --ci interval) into this image file."),
 ):
-    """Success and mean return on each hand-designed test level (paper §6), mean ± SE over seeds (or a
+    """Success and mean return on each hand-designed test level (paper Appendix D), mean ± SE over seeds (or a
     bootstrap interval over seeds with --ci)."""
     from sfl_cli.evaluate import inputs, testsets
 

@@ -26,16 +26,22 @@ from sfl_cli.errors import SflError
 def sample_levels(
     env: str = typer.Option(..., "--env", help=ENV_HELP),
     n: int = typer.Option(..., "-n", "--num-levels", help="Number of levels to write."),
-    output: Path = typer.Option(..., "-o", "--output", help="Output Parquet file."),
+    output: Path = typer.Option(..., "-o", "--output", help="Output Parquet file (an existing one is kept unless "
+                                "--force)."),
     seed: int = typer.Option(0, "--seed", help="Random seed: same arguments, same levels."),
-    solvable_only: bool = typer.Option(False, "--solvable-only", help="Redraw unsolvable levels (vectorised)."),
+    solvable_only: bool = typer.Option(False, "--solvable-only", help="Redraw each unsolvable level (jaxnav-multi: "
+                                       "unsolvable for any robot) inside one compiled loop, up to 1000 draws per "
+                                       "level (a level with no solvable draw among them is an error); the summary "
+                                       "gives the acceptance rate. xland rulesets all count as solvable."),
     sets: List[str] = typer.Option([], "--set", help=SET_HELP),
     from_benchmark: Optional[Path] = typer.Option(None, "--from-benchmark", help="xland only: take the rulesets "
                                                   "from an xminigrid benchmark file on disk (e.g. "
                                                   "~/.xland_minigrid/high_3m_v3), N of them chosen by --seed "
                                                   "without replacement; nothing is downloaded."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout: {path, env, "
+                                 "env_params, generator, levels, columns, metrics: {column: {count, mean, min, max}}, "
+                                 "...}, with acceptance_rate for a sampled set."),
 ):
     """Sample a level set and store it as Parquet (one row per level)."""
     from sfl_cli import atomic, envs, generate
@@ -66,7 +72,9 @@ def info(
     path: Path = typer.Argument(..., help="A level-set Parquet file or a run directory."),
     level: Optional[str] = typer.Option(None, "--level", help="Also show these rows (comma-separated indices) in "
                                         "words: xland's goal, rules and objects."),
-    as_json: bool = typer.Option(False, "--json", help="Print as JSON on stdout."),
+    as_json: bool = typer.Option(False, "--json", help="Print the same summary as JSON on stdout (a level "
+                                 "set: path, env, env_params, generator, levels, metrics; a run: its env, method, "
+                                 "preset, seeds, status and last update)."),
 ):
     """Show what a level set holds (env, params, generator, count, metrics) or summarise a run."""
     if path.is_dir():
@@ -127,8 +135,10 @@ def render(
     path: Path = typer.Argument(..., help="A level-set Parquet file."),
     output: Path = typer.Option(..., "-o", "--output", help="Output image (PNG, or any matplotlib format)."),
     index: Optional[str] = typer.Option(None, "--index", help="Comma-separated row indices, e.g. 0,5,9."),
-    first: Optional[int] = typer.Option(None, "--first", help="Render the first N levels (default 16)."),
-    columns: Optional[int] = typer.Option(None, "--columns", help="Images per row of the grid."),
+    first: Optional[int] = typer.Option(None, "--first", help="Render the first N levels (default 16 when "
+                                        "--index is not given)."),
+    columns: Optional[int] = typer.Option(None, "--columns", help="Images per row of the grid (default 4, or 8 for more "
+                                          "than 8 levels; never more than the levels rendered)."),
     text: Optional[Path] = typer.Option(None, "--text", help="Also write the rendered levels in words to this text "
                                         "file (xland: goal, rules and objects of each ruleset)."),
 ):
