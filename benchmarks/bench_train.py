@@ -84,7 +84,8 @@ def matmul_rate(n: int = MATMUL_SIZE, repeats: int = 5, min_time: float = 0.2) -
 def scaled_overrides(env: str, num_envs: int, num_steps: int) -> tuple[dict, float]:
     """Overrides shrinking the paper preset's rollout to num_envs × num_steps and SFL's refresh by the
     same factor (num_levels a multiple of score_batch) -> (overrides, scale)."""
-    published_ppo, published_sfl = (envs.env_class(env).defaults[section] for section in ("ppo", "sfl"))
+    published = configuration.preset(env, "sfl")
+    published_ppo, published_sfl = published["ppo"], published["sfl"]
     scale = num_envs * num_steps / (published_ppo["num_envs"] * published_ppo["num_steps"])
     if scale == 1:
         return {}, 1.0
@@ -98,7 +99,8 @@ def scaled_overrides(env: str, num_envs: int, num_steps: int) -> tuple[dict, flo
 
 def published_refresh_ratio(env: str) -> float:
     """num_levels · rollout_steps : T · num_envs · num_steps of the published settings."""
-    ppo, sfl = (envs.env_class(env).defaults[section] for section in ("ppo", "sfl"))
+    published = configuration.preset(env, "sfl")
+    ppo, sfl = published["ppo"], published["sfl"]
     return sfl["num_levels"] * sfl["rollout_steps"] / (sfl["refresh_every"] * ppo["num_envs"] * ppo["num_steps"])
 
 
@@ -107,7 +109,7 @@ def configs(env: str, preset: str, num_envs: int | None, num_steps: int | None, 
     overrides, scale = {}, 1.0
     if preset == "paper":
         on_cpu = jax.default_backend() == "cpu"
-        published = envs.env_class(env).defaults["ppo"]
+        published = configuration.preset(env, "dr")["ppo"]
         pick = lambda given, name: (published[name] if given == 0 else given if given is not None
                                     else CPU_SCALED[name] if on_cpu else published[name])
         overrides, scale = scaled_overrides(env, pick(num_envs, "num_envs"), pick(num_steps, "num_steps"))
@@ -289,7 +291,8 @@ def main() -> None:
                 print(json.dumps(row) if args.json else format_row(row, label), flush=True)
             if scale != 1:
                 s = sfl_config["sfl"]
-                published, published_ppo = envs.env_class(name).defaults["sfl"], envs.env_class(name).defaults["ppo"]
+                paper = configuration.preset(name, "sfl")
+                published, published_ppo = paper["sfl"], paper["ppo"]
                 notes.append(
                     f"{name} {label}: SCALED configuration, not the published one: rollout "
                     f"{dr_config['ppo']['num_envs']}×{dr_config['ppo']['num_steps']} (published "

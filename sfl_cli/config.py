@@ -22,14 +22,20 @@ NULLABLE = ("ppo.chunk_steps", "probe.every", "run.step_budget")  # keys whose v
 # (replay 0.5) ends at about 0.5x the initial lr; `gradient_steps`: every update advances the schedule, so the
 # gradient steps actually taken anneal to 0 at the last update.
 ANNEAL_ON = ("optimizer_steps", "gradient_steps")
+# The published PPO settings that the paper's Minigrid and JaxNav runs share (paper Appendix C: JaxUED's and the
+# SFL repository's code). An env's `defaults["ppo"]` goes over them: it gives the length of its rollouts and of
+# its run (`num_steps` and `updates`, None here), and whatever else it trains with.
+PPO = dict(num_envs=256, num_steps=None, chunk_steps=None, updates=None, epochs=4, minibatches=4, lr=2.5e-4,
+           adam_eps=1e-5, anneal_lr=True, anneal_on=ANNEAL_ON[0], clip_eps=0.04, gamma=0.99, gae_lambda=0.95,
+           ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5)
 
 
 def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
-    """The config of `method` on `env` under preset `name`, from the env's and the curriculum's declarations
-    (`Environment.defaults` and `presets`, `Curriculum.sections` and `defaults`). `ppo.chunk_steps`: null, one
-    PPO step per update on its `num_steps` rollout; or meta-RL (XLand): an update is one meta-rollout of
-    `num_steps` steps cut into chunks of `chunk_steps`, with a PPO step per chunk (the policy's and the envs'
-    state carried from chunk to chunk)."""
+    """The config of `method` on `env` under preset `name`: the published PPO settings (`PPO`) under the env's and
+    the curriculum's declarations (`Environment.defaults` and `presets`, `Curriculum.sections` and `defaults`).
+    `ppo.chunk_steps`: null, one PPO step per update on its `num_steps` rollout; or meta-RL (XLand): an update
+    is one meta-rollout of `num_steps` steps cut into chunks of `chunk_steps`, with a PPO step per chunk (the
+    policy's and the envs' state carried from chunk to chunk)."""
     from sfl_cli import curricula, envs
 
     env_cls = envs.env_class(env)
@@ -40,6 +46,8 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
     if reason is not None:
         raise SflError(reason)
     missing = [section for section in ("ppo", "network") if section not in env_cls.defaults]
+    ppo = {**PPO, **env_cls.defaults.get("ppo", {})}
+    missing += [f"ppo.{key}" for key, value in ppo.items() if value is None and f"ppo.{key}" not in NULLABLE]
     if missing:
         raise SflError(f"env {env!r} declares no {missing[0]!r} settings (its class attribute `defaults`), so it "
                        f"cannot be trained")
@@ -49,7 +57,7 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
         "preset": name,
         "seed": 0,
         "seeds": 1,
-        "ppo": dict(env_cls.defaults["ppo"]),
+        "ppo": ppo,
         "network": dict(env_cls.defaults["network"]),
         "eval": {"every": 50, "episodes": 10},
         # The probe (`train.Trainer.probe`): every `every` updates (null: eval.every), the current policy's success

@@ -1,9 +1,40 @@
-"""Presets hold the published settings (paper §4.1–4.3; paper Appendix C); overrides are checked."""
+"""Presets hold the published settings (paper §4.1–4.3; paper Appendix C); overrides are checked; every
+resolved config of the built-ins is the recorded one (tests/data/resolved_configs.json)."""
+
+import json
+from pathlib import Path
 
 import pytest
 
-from sfl_cli import config as configuration
+from sfl_cli import config as configuration, plugins
 from sfl_cli.errors import SflError
+
+RECORD = Path(__file__).resolve().parent / "data" / "resolved_configs.json"
+
+
+def resolved_configs() -> str:
+    """Every built-in env × method × preset as JSON: its resolved config, or the SflError that refuses it."""
+    configs = {}
+    for env in plugins.ENVS.built_in:
+        for method in plugins.CURRICULA.built_in:
+            for preset in configuration.PRESETS:
+                try:
+                    configs[f"{env} {method} {preset}"] = configuration.resolve(env, method, preset)
+                except SflError as error:
+                    configs[f"{env} {method} {preset}"] = f"SflError: {error}"
+    return json.dumps(configs, indent=1) + "\n"
+
+
+def test_every_resolved_config_is_the_recorded_one():
+    """The configs `sfl train` starts from, byte for byte (values and key order): a change to a published
+    setting, a preset or a declaration shows here by name. After a deliberate change, rewrite the record with
+    `python tests/test_config.py` and review its diff."""
+    text = resolved_configs()
+    if text != RECORD.read_text():
+        recorded, now = json.loads(RECORD.read_text()), json.loads(text)
+        changed = [key for key in {**recorded, **now} if recorded.get(key) != now.get(key)]
+        pytest.fail(f"resolved configs differ from {RECORD.name}: {', '.join(changed[:6]) or 'the key order'}"
+                    f"{' ...' if len(changed) > 6 else ''}; if deliberate, run python tests/test_config.py")
 
 
 def test_paper_presets_match_the_published_settings():
@@ -63,3 +94,26 @@ def test_bad_names_and_files(tmp_path):
     (tmp_path / "bad.toml").write_text("[ppo\n")
     with pytest.raises(SflError, match="not valid TOML"):
         configuration.resolve("minigrid", "dr", "paper", tmp_path / "bad.toml")
+
+
+def test_an_env_gives_only_what_differs_from_the_published_ppo_settings(monkeypatch):
+    """`config.PPO` fills what an env's `defaults["ppo"]` leaves out, in its own key order; the length of the
+    rollouts and of the run have no published value, so an env that leaves one out is refused by name."""
+    from sfl_cli import plugins
+    from sfl_cli.envs.minigrid import MinigridMaze
+
+    class Short(MinigridMaze):
+        name = "short"
+        defaults = {**MinigridMaze.defaults, "ppo": {"updates": 7, "lr": 1e-3}}
+
+    monkeypatch.setitem(plugins.ENVS._classes, "short", Short)
+    with pytest.raises(SflError, match="env 'short' declares no 'ppo.num_steps' settings"):
+        configuration.preset("short", "dr")
+    Short.defaults = {**Short.defaults, "ppo": {"num_steps": 8, "updates": 7, "lr": 1e-3}}
+    ppo = configuration.preset("short", "dr")["ppo"]
+    assert ppo == {**configuration.PPO, "num_steps": 8, "updates": 7, "lr": 1e-3}
+    assert list(ppo) == list(configuration.PPO) and ppo["clip_eps"] == 0.04 and ppo["chunk_steps"] is None
+
+
+if __name__ == "__main__":  # rewrite the record after a deliberate change to a published setting
+    RECORD.write_text(resolved_configs())

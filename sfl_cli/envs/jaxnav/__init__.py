@@ -34,9 +34,7 @@ class JaxNav(base.Environment):
 
     # paper §4.1–4.3; paper Appendix C: the published settings (the SFL repository's JaxNav network).
     defaults = {
-        "ppo": dict(num_envs=256, num_steps=512, chunk_steps=None, updates=2250, epochs=4, minibatches=4, lr=2.5e-4,
-                    adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99,
-                    gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5),
+        "ppo": dict(num_steps=512, updates=2250),  # over the published PPO settings (`sfl_cli.config.PPO`)
         "network": dict(hidden_size=512, gru_size=512, head_size=512),
         "sfl": dict(num_levels=5000, rollout_steps=1000, refresh_every=50, buffer_size=100, buffer_fraction=0.5,
                     max_episodes=10, score="learnability", sample_order="uniform", score_batch=5000),

@@ -28,9 +28,7 @@ class MinigridMaze(base.Environment):
     # paper §4.1–4.3; paper Appendix C: the published settings (JaxUED's maze PLR network; SFL's `score_batch` levels are rolled
     # out at once during collection).
     defaults = {
-        "ppo": dict(num_envs=256, num_steps=256, chunk_steps=None, updates=4500, epochs=4, minibatches=4, lr=2.5e-4,
-                    adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.04, gamma=0.99,
-                    gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5),
+        "ppo": dict(num_steps=256, updates=4500),  # over the published PPO settings (`sfl_cli.config.PPO`)
         "network": dict(conv_features=16, dir_features=5, lstm_size=256, head_size=32),
         "sfl": dict(num_levels=25000, rollout_steps=2000, refresh_every=100, buffer_size=1000, buffer_fraction=0.5,
                     max_episodes=10, score="learnability", sample_order="uniform", score_batch=5000),

@@ -67,8 +67,7 @@ class XLand(base.Environment):
     # table (no other published setting), rank prioritisation.
     defaults = {
         "ppo": dict(num_envs=8192, num_steps=4096, chunk_steps=32, updates=298, epochs=1, minibatches=16, lr=1e-3,
-                    adam_eps=1e-8, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.2, gamma=0.99,
-                    gae_lambda=0.95, ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5),
+                    adam_eps=1e-8, clip_eps=0.2, ent_coef=0.01),  # the rest: `sfl_cli.config.PPO`
         "network": dict(embed_size=16, gru_size=1024, head_size=256),
         "sfl": dict(num_levels=40000, rollout_steps=5070, refresh_every=1, buffer_size=8192, buffer_fraction=1.0,
                     max_episodes=10, score="learnability", sample_order="uniform", score_batch=8000),

@@ -46,9 +46,9 @@ class ToyLine(base.Environment):
 
     # The settings a run starts from (`sfl train --preset paper`) and a smaller `cpu` preset.
     defaults = {
-        "ppo": dict(num_envs=16, num_steps=32, chunk_steps=None, updates=50, epochs=2, minibatches=2, lr=1e-3,
-                    adam_eps=1e-5, anneal_lr=True, anneal_on="optimizer_steps", clip_eps=0.2, gamma=0.99,
-                    gae_lambda=0.95, ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5),
+        # PPO: num_steps and updates, and where it differs from sfl's published settings (`sfl_cli.config.PPO`).
+        "ppo": dict(num_envs=16, num_steps=32, updates=50, epochs=2, minibatches=2, lr=1e-3, clip_eps=0.2,
+                    ent_coef=0.01),
         "network": dict(hidden_size=32, gru_size=32, head_size=32),
         "sfl": dict(num_levels=64, rollout_steps=64, refresh_every=5, buffer_size=8, buffer_fraction=0.5,
                     max_episodes=10, score="learnability", sample_order="uniform", score_batch=64),
