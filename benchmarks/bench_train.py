@@ -22,7 +22,7 @@ and SFL's `refresh` `--refreshes` times timed; every time is the best of its cal
   of several, measured at the start and again before each env/preset pair, keeping the best so far; on
   a GPU at JAX's default matmul precision, as the network runs). On a loaded machine the measured
   rate can be low, and a fraction above 100% means exactly that. Per env step, with
-  f = `networks.flops_per_step` (matrix products of one forward step of one actor), A robots, E
+  f = the network's `flops_per_step` (matrix products of one forward step of one actor), A robots, E
   epochs and S steps per rollout: `f · A · (1 + 3E + 1/S)`: one acting forward pass, E PPO passes of
   forward + backward (≈ 3 forward passes), and one bootstrap-value forward per env per update.
   Env dynamics, the recurrent cells' elementwise gating, the optimiser and the loss are not counted,
@@ -52,7 +52,6 @@ import jax.numpy as jnp
 
 from sfl_cli import config as configuration
 from sfl_cli import envs, plan, train
-from sfl_cli.agents import networks
 from sfl_cli.envs.jaxnav.dynamics import obs_size
 
 ENVS = tuple(envs.names())
@@ -121,12 +120,10 @@ def configs(env: str, preset: str, num_envs: int | None, num_steps: int | None, 
     return dr, sfl, label, scale
 
 
-def env_flops(trainer: train.Trainer, config: dict) -> int:
+def env_flops(trainer: train.Trainer) -> int:
     """Matrix-product FLOPs of one forward step of the whole env (all its robots)."""
-    name = trainer.env.name
-    obs_dim = obs_size(trainer.env_params) if name.startswith("jaxnav") else None
-    extra = {"obs_dim": obs_dim} if obs_dim is not None else {}
-    return networks.flops_per_step(name, **extra, **config["network"]) * trainer.num_agents
+    obs_dim = obs_size(trainer.env_params) if trainer.env.name.startswith("jaxnav") else None
+    return trainer.module.flops_per_step(obs_dim) * trainer.num_agents
 
 
 def best_time(fn, states, calls: int):
@@ -150,7 +147,7 @@ def measure(config: dict, updates: int, refreshes: int, peak: float) -> dict:
     t_update, states = best_time(update, states, updates)
     ppo, seeds = config["ppo"], config["seeds"]
     steps = plan.env_steps_per_update(config)
-    forward = env_flops(trainer, config)
+    forward = env_flops(trainer)
     per_step = forward * (1 + 3 * ppo["epochs"] + 1 / ppo["num_steps"])
     rate = steps * seeds / t_update
     row = {"env": config["env"]["name"], "preset": config["preset"], "method": config["method"],
@@ -200,7 +197,7 @@ def measure_phases(config: dict, calls: int, peak: float) -> dict:
     t_ppo = timed(lambda: ppo_fn(states, begun, collected))
     ppo, seeds = config["ppo"], config["seeds"]
     steps = plan.env_steps_per_update(config) * seeds
-    forward = env_flops(trainer, config)
+    forward = env_flops(trainer)
     rollout_flops = forward * steps * (1 + 1 / ppo["num_steps"])
     ppo_flops = forward * steps * 3 * ppo["epochs"]
     return {"env": config["env"]["name"], "preset": config["preset"], "num_envs": ppo["num_envs"],

@@ -109,30 +109,3 @@ def reset() -> None:
     ENVS.reset()
     CURRICULA.reset()
 
-
-def describe_envs() -> list[dict]:
-    """One row per registered env: name, package, class, the curricula it trains with, its test sets."""
-    from sfl_cli import curricula
-
-    rows = []
-    for name, entry in ENVS.entries().items():
-        cls = ENVS.get(name)
-        rows.append({"name": name, "package": entry.package, "class": entry.target,
-                     "curricula": curricula.supported(cls), "test_sets": list(cls.test_sets),
-                     "default_test_set": cls.default_test_set})
-    return rows
-
-
-def describe_methods() -> list[dict]:
-    """One row per registered curriculum: name, package, class, config sections, `--score` key, the scores
-    it accepts, and the envs it trains on."""
-    from sfl_cli import curricula
-
-    env_classes = {name: ENVS.get(name) for name in ENVS.names()}
-    rows = []
-    for name, entry in CURRICULA.entries().items():
-        cls = CURRICULA.get(name)
-        rows.append({"name": name, "package": entry.package, "class": entry.target, "sections": list(cls.sections),
-                     "score_key": cls.score_key, "scores": list(cls.accepted_scores),
-                     "envs": [env for env, env_cls in env_classes.items() if curricula.unsupported(env_cls, cls) is None]})
-    return rows

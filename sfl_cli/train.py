@@ -26,7 +26,7 @@ from flax.training.train_state import TrainState
 from sfl_cli import curricula, distributed, envs, levelsets, rollout
 from sfl_cli import ledger as compute
 from sfl_cli.plan import env_steps_per_update, parse_duration, schedule_plans
-from sfl_cli.agents import networks, policy, ppo
+from sfl_cli.agents import policy, ppo
 from sfl_cli.curricula import scores
 from sfl_cli.evaluate import testsets
 
@@ -116,7 +116,7 @@ class Trainer:
         self.env_params = self.env.default_params
         self.env_sharding = env_batch_sharding(config)
         self.num_agents = self.env.num_agents
-        self.module, self._initial_hidden = networks.make_network(self.env.name, **config["network"])
+        self.module = self.env.network(**config["network"])  # the env's actor-critic, of these sizes
         self.policy = policy.make_policy(self.env, self.module, self.num_agents)
         self.curriculum = curricula.make(config["method"], self.env, self.env_params, config)
         settings = config["ppo"]
@@ -142,7 +142,7 @@ class Trainer:
         return jax.tree.map(lambda *xs: jnp.stack(xs), *[self._init_seed(key) for key in keys])
 
     def initial_hidden(self, batch: int, num_agents: int | None = None):
-        return self._initial_hidden(batch * (num_agents or self.num_agents))
+        return self.module.initial_hidden(batch * (num_agents or self.num_agents))
 
     # --- one seed ---------------------------------------------------------------------------------
     def _init_one(self, key):

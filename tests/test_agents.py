@@ -11,26 +11,22 @@ import optax
 import pytest
 from flax.training.train_state import TrainState
 
-from sfl_cli import config as configuration
-from sfl_cli.agents import (
-    Categorical,
-    DiagGaussian,
-    Transition,
-    flops_per_step,
-    gae,
-    loss_fn,
-    make_network,
-    make_optimizer,
-    update,
-)
+from sfl_cli import config as configuration, envs
+from sfl_cli.agents import Categorical, DiagGaussian, Transition, gae, loss_fn, make_optimizer, update
 from sfl_cli.agents.networks import GRU, LSTM
+from sfl_cli.envs import jaxnav
+from sfl_cli.envs.minigrid import dynamics as minigrid_dynamics
 from sfl_cli.envs.minigrid.dynamics import Observation
-from sfl_cli.errors import SflError
 
 TINY = {
     "minigrid": {"conv_features": 2, "dir_features": 3, "lstm_size": 4, "head_size": 5},
     "jaxnav": {"hidden_size": 8, "gru_size": 6, "head_size": 4},
 }
+
+
+def network(env_name: str, **sizes):
+    """The actor-critic module env `env_name` declares, of these sizes."""
+    return envs.env_class(env_name).network(**sizes)
 
 
 # --- GAE ---------------------------------------------------------------------------------------------
@@ -163,7 +159,8 @@ T, B = 4, 4  # every network test uses these shapes (or T = 1), so each env comp
 def _tiny(env_name):
     """(module, initial_hidden, params, apply); `apply` is compiled once per shape and also returns the
     conv layer's output (for the image-scaling check)."""
-    module, initial_hidden = make_network(env_name, **TINY[env_name])
+    module = network(env_name, **TINY[env_name])
+    initial_hidden = module.initial_hidden
     params = jax.jit(module.init)(jax.random.PRNGKey(0), initial_hidden(B), _obs(env_name, jax.random.PRNGKey(1), T, B),
                                   jnp.zeros((T, B), bool))
     apply = jax.jit(functools.partial(module.apply, capture_intermediates=lambda mdl, _: mdl.name == "conv",
@@ -300,21 +297,26 @@ def test_minigrid_image_is_scaled_by_ten():
     np.testing.assert_allclose(state["intermediates"]["conv"]["__call__"][0][0], expected, rtol=1e-5, atol=1e-6)
 
 
-def test_make_network_rejects_unknown_env():
-    with pytest.raises(SflError, match="no network"):
-        make_network("atari")
-    assert isinstance(make_network("jaxnav-multi")[0], type(make_network("jaxnav")[0]))
+def test_each_env_builds_its_network_with_its_observations_and_actions():
+    """The networks import no env: each env gives its module the view's side, the number of actions or the
+    length of an observation (Minigrid: a 5×5 view, 7 actions; JaxNav: 200 beams + 5 = 205; XLand: 5×5)."""
+    minigrid = network("minigrid")
+    assert (minigrid.view, minigrid.num_actions) == (minigrid_dynamics.VIEW, minigrid_dynamics.NUM_ACTIONS) == (5, 7)
+    assert network("jaxnav").obs_dim == jaxnav.obs_size(jaxnav.Params()) == 205
+    assert network("xland").view == 5
+    assert network("jaxnav-multi") == network("jaxnav")
 
 
 def test_flops_per_step_hand_count():
     # minigrid: conv 9 positions·2·27 = 486, dir 4·3 = 12, LSTM 4·(18+3+4)·4 = 400,
     # actor 4·5 + 5·7 = 55, critic 4·5 + 5 = 25 → 978 MACs
-    assert flops_per_step("minigrid", **TINY["minigrid"]) == 2 * 978
+    assert network("minigrid", **TINY["minigrid"]).flops_per_step() == 2 * 978
     # jaxnav: embed 205·8 = 1640, GRU 3·(8+6)·6 = 252, actor 6·4 + 4·2 = 32, critic 6·4 + 4 = 28 → 1952 MACs
-    assert flops_per_step("jaxnav", **TINY["jaxnav"]) == 2 * 1952
-    assert flops_per_step("jaxnav", obs_dim=10, **TINY["jaxnav"]) == 2 * (1952 - 195 * 8)
+    assert network("jaxnav", **TINY["jaxnav"]).flops_per_step() == 2 * 1952
+    assert network("jaxnav", **TINY["jaxnav"]).flops_per_step(obs_dim=10) == 2 * (1952 - 195 * 8)
     for env_name in ["minigrid", "jaxnav", "jaxnav-multi"]:
-        assert flops_per_step(env_name, **configuration.preset(env_name, "dr", "cpu")["network"]) < flops_per_step(env_name)
+        cpu = configuration.preset(env_name, "dr", "cpu")["network"]
+        assert network(env_name, **cpu).flops_per_step() < network(env_name).flops_per_step()
 
 
 # --- the update --------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from flax import struct
 from xminigrid.core import constants as xminigrid_constants
 
 from sfl_cli import config as configuration
-from sfl_cli import levelsets, rollout, runs, train
+from sfl_cli import envs, levelsets, rollout, runs, train
 from sfl_cli.agents import networks
 from sfl_cli.envs import base
 from sfl_cli.errors import SflError
@@ -248,9 +248,10 @@ def test_the_xland_network_sees_the_view_the_previous_action_and_the_reward(xlan
         assert not np.allclose(apply(changed)[0], hidden)
     # convs 16·3·4·4 + 9·4·4·3 + 4·5·4·4 = 1520 (2×2 kernels on 4 embedded channels),
     # GRU 3·(4·5 + 2 + 1 + 6)·6 = 522, actor 6·4 + 4·6 = 48, critic 6·4 + 4 = 28 -> 2118 MACs
-    assert networks.flops_per_step("xland", embed_size=2, conv_features=(3, 4, 5), gru_size=6, head_size=4) == 2 * 2118
+    network = envs.env_class("xland").network
+    assert network(embed_size=2, conv_features=(3, 4, 5), gru_size=6, head_size=4).flops_per_step() == 2 * 2118
     cpu = configuration.preset("xland", "dr", "cpu")["network"]
-    assert networks.flops_per_step("xland", **cpu) < networks.flops_per_step("xland")
+    assert network(**cpu).flops_per_step() < network().flops_per_step()
 
 
 def test_a_meta_update_steps_ppo_once_per_chunk_and_the_schedule_counts_them(xland_runs):

@@ -1,13 +1,7 @@
 """The learning agent (paper Appendix C): action distributions, recurrent actor-critics, and PPO's loss and update."""
 
 from sfl_cli.agents.distributions import Categorical, DiagGaussian
-from sfl_cli.agents.networks import (
-    JaxNavActorCritic,
-    MinigridActorCritic,
-    XLandActorCritic,
-    flops_per_step,
-    make_network,
-)
+from sfl_cli.agents.networks import JaxNavActorCritic, MinigridActorCritic, VectorActorCritic, XLandActorCritic
 from sfl_cli.agents.ppo import Transition, gae, loss_fn, make_optimizer, update
 
 __all__ = [
@@ -16,11 +10,10 @@ __all__ = [
     "JaxNavActorCritic",
     "MinigridActorCritic",
     "Transition",
+    "VectorActorCritic",
     "XLandActorCritic",
-    "flops_per_step",
     "gae",
     "loss_fn",
-    "make_network",
     "make_optimizer",
     "update",
 ]

@@ -9,8 +9,15 @@ follow the published code (JaxUED's `maze_plr.py` ActorCritic for Minigrid, the 
 orthogonal gain of 2 (not √2) on the first layer of each head. Layers the published code left at flax's
 defaults (the Minigrid conv and LSTM, the GRU, the embeddings) keep those defaults.
 
-Sizes are module fields, so a smaller network (the cpu preset's) is only different config. Each env
-class names its module (`Environment.network`); each module counts its own `flops_per_step`.
+Sizes are module fields, so a smaller network (the cpu preset's) is only different config. What a module
+needs to know of its env's observations and actions (the view's side, the number of actions, the length of
+a flat observation) is a field too: each env class builds its module with them (`Environment.network`), so
+this module imports no env.
+
+Each module counts its own `flops_per_step(obs_dim=None)`: 2 × multiply-accumulates of one forward step for
+one actor, the matrix products only (biases, activations, embedding look-ups and the recurrent cells'
+elementwise gating are not counted). `obs_dim` is the length of a flat observation where the network reads
+one (JaxNav's default: its `obs_dim` field; the vector network needs it given).
 """
 
 from __future__ import annotations
@@ -24,9 +31,6 @@ from flax.linen.linear import default_kernel_init
 from flax.linen.recurrent import DenseParams
 
 from sfl_cli.agents.distributions import Categorical, DiagGaussian
-from sfl_cli.envs.jaxnav import Params as JaxNavParams
-from sfl_cli.envs.jaxnav import obs_size
-from sfl_cli.envs.minigrid.dynamics import NUM_ACTIONS, VIEW
 from sfl_cli.errors import SflError
 
 IMAGE_SCALE = 10.0  # the paper divided Minigrid's uint8 image by 10 (JaxUED's `normalize_obs`)
@@ -192,13 +196,15 @@ class GRU(nn.Module):
 
 
 class MinigridActorCritic(nn.Module):
-    """obs: `image` uint8 [T, B, 5, 5, 3], `agent_dir` int32 [T, B]. Hidden: LSTM carry (c, h), each [B, lstm_size]."""
+    """obs: `image` uint8 [T, B, view, view, 3], `agent_dir` int32 [T, B]. Hidden: LSTM carry (c, h), each
+    [B, lstm_size]."""
 
+    view: int  # the side of the agent's square view
+    num_actions: int
     conv_features: int = 16
     dir_features: int = 5
     lstm_size: int = 256
     head_size: int = 32
-    num_actions: int = NUM_ACTIONS
 
     @nn.compact
     def __call__(self, hidden, obs, resets):
@@ -217,7 +223,7 @@ class MinigridActorCritic(nn.Module):
         return zeros, zeros
 
     def flops_per_step(self, obs_dim: int | None = None) -> int:
-        conv_out = (VIEW - CONV_KERNEL + 1) ** 2
+        conv_out = (self.view - CONV_KERNEL + 1) ** 2
         conv = conv_out * self.conv_features * CONV_KERNEL**2 * 3
         direction = DIR_COUNT * self.dir_features
         recurrent = _lstm_macs(conv_out * self.conv_features + self.dir_features, self.lstm_size)
@@ -225,8 +231,9 @@ class MinigridActorCritic(nn.Module):
 
 
 class JaxNavActorCritic(nn.Module):
-    """obs float32 [T, B, 205] (one robot per batch entry). Hidden: GRU state [B, gru_size]."""
+    """obs float32 [T, B, obs_dim] (one robot per batch entry). Hidden: GRU state [B, gru_size]."""
 
+    obs_dim: int  # the length of the env's observation under its default params (`flops_per_step`'s default)
     hidden_size: int = 512
     gru_size: int = 512
     head_size: int = 512
@@ -249,7 +256,7 @@ class JaxNavActorCritic(nn.Module):
         return jnp.zeros((batch_size, self.gru_size), jnp.float32)
 
     def flops_per_step(self, obs_dim: int | None = None) -> int:
-        obs_dim = obs_size(JaxNavParams()) if obs_dim is None else obs_dim
+        obs_dim = self.obs_dim if obs_dim is None else obs_dim
         core = obs_dim * self.hidden_size + _gru_macs(self.hidden_size, self.gru_size)
         return 2 * (core + _heads_macs(self.gru_size, self.head_size, self.action_dim))
 
@@ -260,6 +267,7 @@ class XLandActorCritic(nn.Module):
     the previous reward; -> GRU -> actor and critic heads (Dense, tanh) -> 6 logits and a value.
     Hidden: GRU state [B, gru_size]."""
 
+    view: int  # the side of the agent's square view
     embed_size: int = 16  # per view channel, and of the previous action
     conv_features: tuple = (16, 32, 64)
     gru_size: int = 1024
@@ -288,9 +296,7 @@ class XLandActorCritic(nn.Module):
         return jnp.zeros((batch_size, self.gru_size), jnp.float32)
 
     def flops_per_step(self, obs_dim: int | None = None) -> int:
-        from sfl_cli.envs import xland
-
-        side, channels, conv = xland.VIEW, 2 * self.embed_size, 0
+        side, channels, conv = self.view, 2 * self.embed_size, 0
         for features in self.conv_features:
             side -= XLAND_KERNEL - 1
             conv += side**2 * features * XLAND_KERNEL**2 * channels
@@ -326,16 +332,6 @@ class VectorActorCritic(nn.Module):
         return 2 * (core + _heads_macs(self.gru_size, self.head_size, self.num_actions))
 
 
-def make_network(env_name: str, **network_config):
-    """-> (module, initial_hidden(batch_size)). `network_config` sets the module's size fields."""
-    from sfl_cli import envs
-
-    if env_name not in envs.names():
-        raise SflError(f"no network for env {env_name!r}; known: {', '.join(envs.names())}")
-    module = envs.env_class(env_name).network(**network_config)
-    return module, module.initial_hidden
-
-
 def _lstm_macs(inputs, size):
     return 4 * (inputs + size) * size
 
@@ -348,9 +344,3 @@ def _heads_macs(heads_in: int, head_size: int, out: int) -> int:
     """The actor's and critic's layers: heads_in -> head_size -> out (the actor) and 1 (the critic)."""
     return 2 * heads_in * head_size + head_size * (out + 1)
 
-
-def flops_per_step(env_name: str, obs_dim: int | None = None, **network_config) -> int:
-    """2 × multiply-accumulates of one forward step for one actor: the matrix products only (biases,
-    activations, embedding look-ups and the recurrent cells' elementwise gating are not counted). `obs_dim` is
-    the length of a flat observation where the network reads one (JaxNav; default: the default env's)."""
-    return make_network(env_name, **network_config)[0].flops_per_step(obs_dim)

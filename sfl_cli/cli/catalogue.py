@@ -21,9 +21,9 @@ def _print_rows(title: str, rows: list[dict], columns: dict[str, str]) -> None:
 @app.command()
 def envs(as_json: bool = typer.Option(False, "--json", help="Print the list as JSON on stdout.")):
     """List the environments --env accepts: name, the package that provides it, its curricula and test sets."""
-    from sfl_cli import plugins
+    from sfl_cli import catalogue
 
-    rows = plugins.describe_envs()
+    rows = catalogue.describe_envs()
     if as_json:
         print_json(rows)
     else:
@@ -35,9 +35,9 @@ def envs(as_json: bool = typer.Option(False, "--json", help="Print the list as J
 def methods(as_json: bool = typer.Option(False, "--json", help="Print the list as JSON on stdout.")):
     """List the curricula --method accepts: name, the package that provides it, the config key --score sets,
     the scores it accepts and the envs it trains on."""
-    from sfl_cli import plugins
+    from sfl_cli import catalogue
 
-    rows = plugins.describe_methods()
+    rows = catalogue.describe_methods()
     if as_json:
         print_json(rows)
     else:

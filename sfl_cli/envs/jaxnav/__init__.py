@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sfl_cli.agents.networks import JaxNavActorCritic
 from sfl_cli.envs import base
 from sfl_cli.envs.jaxnav import dynamics, generate, level, render
 from sfl_cli.envs.jaxnav.dynamics import State, obs_size
@@ -67,9 +68,7 @@ class JaxNav(base.Environment):
 
     @classmethod
     def network(cls, **sizes):
-        from sfl_cli.agents.networks import JaxNavActorCritic
-
-        return JaxNavActorCritic(**sizes)
+        return JaxNavActorCritic(obs_dim=obs_size(cls.Params()), **sizes)
 
     @classmethod
     def test_levels(cls, level_set, rows):

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pyarrow as pa
 
+from sfl_cli.agents.networks import MinigridActorCritic
 from sfl_cli.envs import base
 from sfl_cli.envs.minigrid import dynamics, generate, render
 from sfl_cli.envs.minigrid.dynamics import NUM_ACTIONS, Observation, State
@@ -56,9 +57,7 @@ class MinigridMaze(base.Environment):
 
     @classmethod
     def network(cls, **sizes):
-        from sfl_cli.agents.networks import MinigridActorCritic
-
-        return MinigridActorCritic(**sizes)
+        return MinigridActorCritic(view=dynamics.VIEW, num_actions=NUM_ACTIONS, **sizes)
 
     def sample_level(self, key, params):
         return generate.sample_level(key, params)

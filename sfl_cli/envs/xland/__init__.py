@@ -22,6 +22,7 @@ import xminigrid
 from xminigrid.core.constants import NUM_ACTIONS
 from xminigrid.types import State, StepType, TimeStep
 
+from sfl_cli.agents.networks import XLandActorCritic
 from sfl_cli.envs import base
 from sfl_cli.envs.xland import generate, render
 from sfl_cli.envs.xland.level import (
@@ -89,9 +90,7 @@ class XLand(base.Environment):
 
     @classmethod
     def network(cls, **sizes):
-        from sfl_cli.agents.networks import XLandActorCritic
-
-        return XLandActorCritic(**sizes)
+        return XLandActorCritic(view=VIEW, **sizes)
 
     @classmethod
     def why_not(cls, method):
