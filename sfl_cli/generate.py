@@ -3,13 +3,15 @@
 Level i of a set with seed s comes from key fold_in(PRNGKey(s), i) alone, so a set does not depend on
 the chunk size and its first m levels are the m-level set. Solvable-only sampling draws from the env's
 `sample_solvable_level` and redraws each unsolvable candidate from fold_in(level_key, attempt) inside
-one jitted loop, capped at `MAX_ATTEMPTS` draws per level.
+one jitted loop, capped at `MAX_ATTEMPTS` draws per level. An `xland` set can also be drawn from one of
+xminigrid's benchmark files (`write_benchmark_level_set`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from pathlib import Path
 from typing import Iterator
 
 import jax
@@ -105,3 +107,30 @@ def write_level_set(path, env_name: str, n: int, seed: int, solvable_only: bool 
     summary = levelsets.summarize(path)
     summary["acceptance_rate"] = n / drawn
     return summary
+
+
+def write_benchmark_level_set(benchmark_path, output, n: int, seed: int, params, force: bool = False,
+                              chunk_size: int = CHUNK_SIZE, on_chunk=None) -> dict:
+    """`n` rulesets of an xminigrid benchmark file (`sfl sample-levels --env xland --from-benchmark`), drawn
+    without replacement by `seed` (kept in benchmark order, with their row in column `benchmark_index`),
+    written as an `xland` level set over `params` (xland's `Params`); returns its summary."""
+    from sfl_cli.envs.xland.benchmark_files import benchmark_levels, benchmark_params, read_benchmark
+
+    benchmark = read_benchmark(benchmark_path)
+    total = benchmark["goals"].shape[0]
+    if not 0 < n <= total:
+        raise SflError(f"-n must be in 1..{total} (the rulesets in {benchmark_path}), got {n}")
+    params = benchmark_params(benchmark, params)
+    indices = np.sort(np.random.default_rng(seed).choice(total, size=n, replace=False))
+
+    def chunks():
+        for first in range(0, n, chunk_size):
+            chosen = indices[first : first + chunk_size]
+            yield benchmark_levels(benchmark, chosen, params), {"benchmark_index": chosen.astype(np.int64)}
+            if on_chunk is not None:
+                on_chunk(first + len(chosen))
+
+    generator = {"kind": "benchmark", "source": Path(benchmark_path).name, "seed": seed, "n": n,
+                 "benchmark_size": total}
+    levelsets.write_chunks(output, "xland", chunks(), params=params, generator=generator, force=force)
+    return levelsets.summarize(output)

@@ -51,10 +51,8 @@ def sample_levels(
         task = progress.add_task(f"sampling {env} levels", total=n)
         on_chunk = lambda done: progress.update(task, completed=done)
         if from_benchmark is not None:
-            from sfl_cli.envs.xland import benchmark_files
-
-            summary = benchmark_files.write_level_set(from_benchmark, output, n, seed, environment.default_params,
-                                                      force=force, on_chunk=on_chunk)
+            summary = generate.write_benchmark_level_set(from_benchmark, output, n, seed, environment.default_params,
+                                                         force=force, on_chunk=on_chunk)
         else:
             summary = generate.write_level_set(output, env, n, seed, solvable_only, overrides, force=force,
                                                on_chunk=on_chunk)

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from sfl_cli import levelsets
 from sfl_cli.envs.xland.level import GOAL_LEN, RULE_LEN, Level, Params
 from sfl_cli.errors import SflError
 
@@ -102,26 +101,3 @@ def benchmark_levels(benchmark: dict, indices: np.ndarray, params: Params) -> Le
                  rules=pad(benchmark["rules"], params.max_rules),
                  init_tiles=pad(benchmark["init_tiles"], params.max_init_tiles))
 
-
-def write_level_set(benchmark_path, output, n: int, seed: int, params: Params, force: bool = False,
-                    chunk_size: int = 4096, on_chunk=None) -> dict:
-    """`n` rulesets of a benchmark file, drawn without replacement by `seed` (kept in benchmark order,
-    with their row in column `benchmark_index`), written as an `xland` level set; returns its summary."""
-    benchmark = read_benchmark(benchmark_path)
-    total = benchmark["goals"].shape[0]
-    if not 0 < n <= total:
-        raise SflError(f"-n must be in 1..{total} (the rulesets in {benchmark_path}), got {n}")
-    params = benchmark_params(benchmark, params)
-    indices = np.sort(np.random.default_rng(seed).choice(total, size=n, replace=False))
-
-    def chunks():
-        for first in range(0, n, chunk_size):
-            chosen = indices[first : first + chunk_size]
-            yield benchmark_levels(benchmark, chosen, params), {"benchmark_index": chosen.astype(np.int64)}
-            if on_chunk is not None:
-                on_chunk(first + len(chosen))
-
-    generator = {"kind": "benchmark", "source": Path(benchmark_path).name, "seed": seed, "n": n,
-                 "benchmark_size": total}
-    levelsets.write_chunks(output, "xland", chunks(), params=params, generator=generator, force=force)
-    return levelsets.summarize(output)
