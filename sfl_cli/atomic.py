@@ -36,9 +36,23 @@ def check_writable(path, force: bool = True) -> Path:
     return path
 
 
-def write_bytes(path, data: bytes) -> None:
-    """Write `data` to `path` atomically, creating its directory."""
+def write_bytes(path, data: bytes, durable: bool = False) -> None:
+    """Write `data` to `path` atomically, creating its directory. `durable`: the data reach the disk before
+    the rename, and the rename before returning (fsync), so that even a machine's crash leaves the old file
+    or the new one whole (a killed process needs no fsync: the page cache outlives it)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as temporary:
-        temporary.write_bytes(data)
+        with open(temporary, "wb") as file:
+            file.write(data)
+            if durable:
+                file.flush()
+                os.fsync(file.fileno())
+    if durable:
+        directory = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(directory)
+        except OSError:  # some filesystems cannot sync a directory; the rename is still atomic
+            pass
+        finally:
+            os.close(directory)

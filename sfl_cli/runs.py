@@ -6,15 +6,22 @@
     metrics.parquet      one row per update and seed
     buffer-seed-S.parquet  the curriculum's final buffer of seed S as a level set (with scores), if any
     checkpoint.msgpack   everything `--resume` needs (train states, curriculum states, keys, update)
+    train.lock           the one-writer lock, and who holds it (pid, host, since); empty when nobody trains it
 
-Every file is written atomically (temporary file, then rename), so a kill leaves the last complete
-checkpoint in place.
+Every file but the lock is written atomically (temporary file, then rename), so a kill leaves the last
+complete checkpoint in place. docs/runs.md describes the format, the lock, signals and resuming.
 """
 
 from __future__ import annotations
 
+import contextlib
+import datetime
+import errno
 import importlib.metadata
 import json
+import os
+import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +33,7 @@ from sfl_cli import __version__, atomic
 from sfl_cli.errors import SflError
 
 CONFIG, STATUS, METRICS, BUFFER, CHECKPOINT = "config.json", "status.json", "metrics.parquet", "buffer.parquet", "checkpoint.msgpack"
+LOCK = "train.lock"
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "numpy", "pyarrow")
 
 
@@ -74,6 +82,123 @@ def read_config(run_dir) -> dict:
     return read_json(run_dir / CONFIG)
 
 
+# --- one writer per run directory ------------------------------------------------------------------
+# A POSIX record lock (fcntl F_SETLK, Python's `fcntl.lockf`) on RUN/train.lock, held while a run trains.
+# POSIX locks are the kind network and cluster filesystems forward to their lock manager (NFSv3 through
+# NLM, NFSv4 in the protocol, Lustre mounted with `flock`, GPFS, CephFS): docs/runs.md says where they
+# do not hold. The kernel (or the NFS server, once the client's lease ends) frees the lock when its
+# process dies, so a dead holder never blocks; what it leaves is its line in the file (taken over and
+# named). POSIX locks belong to the process, not to the open file: they never conflict within one process,
+# and closing ANY descriptor of the file drops them. So this process keeps its own registry (`_HELD`)
+# and never opens a lock file it holds a second time.
+
+class RunLocked(SflError):
+    """The run directory is being trained by another process."""
+
+    exit_code = 75  # EX_TEMPFAIL (sysexits.h): try again later
+
+
+_HELD: dict[Path, dict] = {}  # resolved lock path -> this process's holder record
+LOCK_TRIES, LOCK_PAUSE = 10, 0.05  # a reader's probe holds a shared lock for microseconds: try a few times
+
+
+def _lock_path(run_dir) -> Path:
+    return Path(run_dir).resolve() / LOCK
+
+
+def _read_holder(descriptor: int) -> dict | None:
+    """The holder record in an open lock file: {pid, host, since}, or None when empty or unreadable."""
+    try:
+        text = os.pread(descriptor, 4096, 0).decode()
+        record = json.loads(text) if text.strip() else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None  # being written this instant, or not ours
+    return record if isinstance(record, dict) else None
+
+
+def describe_holder(record: dict | None) -> str:
+    if not record:
+        return "another process (it has not written its pid yet)"
+    return f"pid {record.get('pid', '?')} on host {record.get('host', '?')} since {record.get('since', '?')}"
+
+
+def holder(run_dir) -> dict | None:
+    """Who trains `run_dir` now: its lock holder's {pid, host, since} ({} if it has not written them yet),
+    or None when no process holds the lock (or the filesystem cannot tell). Takes no lock a writer would
+    notice for longer than the probe itself."""
+    import fcntl
+
+    path = _lock_path(run_dir)
+    if path in _HELD:
+        return dict(_HELD[path])
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.lockf(descriptor, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as error:
+            return (_read_holder(descriptor) or {}) if error.errno in (errno.EACCES, errno.EAGAIN) else None
+        fcntl.lockf(descriptor, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(descriptor)
+
+
+@contextlib.contextmanager
+def writing(run_dir, log=lambda text: None):
+    """Hold `run_dir`'s writer lock for the block (creating the directory), or raise RunLocked naming the
+    holder. Re-entrant within a process. A record left by a holder that died is taken over, and `log` told
+    whose it was; where the filesystem has no locks `log` is warned and the block runs unlocked."""
+    import fcntl
+
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise SflError(f"{run_dir} exists and is not a directory")
+    path = _lock_path(run_dir)
+    if path in _HELD:
+        yield dict(_HELD[path])
+        return
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:
+        raise SflError(f"cannot create the lock file {path}: {error.strerror}")
+    locked = True
+    try:
+        for attempt in range(LOCK_TRIES):
+            try:
+                fcntl.lockf(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError as error:
+                if error.errno not in (errno.EACCES, errno.EAGAIN):  # ENOLCK, EOPNOTSUPP, ENOSYS: no locks here
+                    log(f"warning: cannot lock {path} ({error.strerror}); a second writer of {run_dir} "
+                        f"would not be refused (see docs/runs.md)")
+                    locked = False
+                    break
+                if attempt == LOCK_TRIES - 1:
+                    raise RunLocked(f"{run_dir} is being trained by {describe_holder(_read_holder(descriptor))}; "
+                                    f"wait for it to end, or stop it (kill -TERM PID on that host: it checkpoints) "
+                                    f"and continue with `sfl train --resume {run_dir}`")
+                time.sleep(LOCK_PAUSE)
+        previous = _read_holder(descriptor)
+        if previous and locked:
+            log(f"taking over {run_dir} from {describe_holder(previous)}, which ended without releasing it")
+        record = {"pid": os.getpid(), "host": socket.gethostname(),
+                  "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, (json.dumps(record) + "\n").encode(), 0)
+        _HELD[path] = record
+        try:
+            yield dict(record)
+        finally:
+            del _HELD[path]
+            os.ftruncate(descriptor, 0)  # released cleanly: no record left to take over
+    finally:
+        os.close(descriptor)  # closing it releases the lock
+
+
 def params_path(run_dir, seed: int) -> Path:
     return Path(run_dir) / "params" / f"seed-{seed}.msgpack"
 
@@ -97,7 +222,8 @@ def save_checkpoint(run_dir, states, update: int, ledger: dict | None = None) ->
     data = {"update": update, "states": states}
     if ledger is not None:
         data["ledger"] = {key: np.asarray(value) for key, value in ledger.items()}
-    atomic.write_bytes(Path(run_dir) / CHECKPOINT, serialization.msgpack_serialize(serialization.to_state_dict(data)))
+    atomic.write_bytes(Path(run_dir) / CHECKPOINT, serialization.msgpack_serialize(serialization.to_state_dict(data)),
+                       durable=True)
 
 
 def load_checkpoint(run_dir, template):
@@ -113,6 +239,24 @@ def load_checkpoint(run_dir, template):
     except Exception as error:
         raise SflError(f"{path} is corrupt or from another configuration ({type(error).__name__})")
     return states, update, raw.get("ledger")
+
+
+def load_checkpoint_params(run_dir, indices: dict[int, int], template) -> tuple[dict, int]:
+    """The network parameters of the seeds `indices` ({seed: its index in the run}) in the last complete
+    checkpoint, one file written at once: every seed of one update, even while the run trains on ->
+    ({seed: params}, update)."""
+    path = Path(run_dir) / CHECKPOINT
+    try:
+        raw = serialization.msgpack_restore(path.read_bytes())
+        stacked = raw["states"]["train_state"]["params"]
+        params = {seed: serialization.from_state_dict(template, _index(stacked, index)) for seed, index in indices.items()}
+        return params, int(raw["update"])
+    except Exception as error:
+        raise SflError(f"{path} is corrupt or from another configuration ({type(error).__name__})")
+
+
+def _index(tree, index: int):
+    return {key: _index(value, index) for key, value in tree.items()} if isinstance(tree, dict) else tree[index]
 
 
 def write_metrics(run_dir, rows: list[dict]) -> None:

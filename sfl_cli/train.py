@@ -397,6 +397,54 @@ def probe_key(seed, update):
 
 _TRAINERS: dict[str, Trainer] = {}
 
+STOP_SIGNALS = ("SIGTERM", "SIGINT")
+
+
+class GracefulStop:
+    """While entered (in the main thread; elsewhere it does nothing): the first SIGTERM or SIGINT is only
+    noted (`signal`: its name), for the host loop to stop at the next update boundary with a checkpoint;
+    it also puts both signals back to the system's default, so a second one ends the process at once (the
+    atomic writes leave the last complete checkpoint whole). The previous handlers come back on exit."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in STOP_SIGNALS:
+                number = getattr(signal, name)
+                self._previous[number] = signal.signal(number, self._note)
+        return self
+
+    def _note(self, number, frame):
+        import signal
+
+        self.signal = signal.Signals(number).name
+        for other in self._previous:
+            signal.signal(other, signal.SIG_DFL)
+
+    def __exit__(self, *exc):
+        import signal
+
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+        self._previous = {}
+        return False
+
+
+def exit_code(status: dict) -> int:
+    """The exit code of `sfl train` for its final status: 0 when finished or stopped by a budget, 128 + the
+    signal's number when interrupted (the shell's convention: 143 for SIGTERM, 130 for SIGINT)."""
+    import signal
+
+    if status.get("state") != "interrupted":
+        return 0
+    return 128 + getattr(signal, status.get("signal") or "SIGTERM", signal.SIGTERM).value
+
 
 def trainer_for(config: dict) -> Trainer:
     """One Trainer (and so one set of compiled functions) per compiled configuration: the seeds and
@@ -417,6 +465,11 @@ def trainer_for(config: dict) -> Trainer:
 def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) -> dict:
     """Train (or continue) the run in `run_dir`; returns its final status.
 
+    While it trains, host 0 holds the run directory's writer lock (`runs.writing`; RunLocked if another
+    process holds it). SIGTERM or SIGINT stops it at the next update boundary (`GracefulStop`): it
+    checkpoints and returns the state "interrupted" with the signal's name (`exit_code`); `resume` goes on
+    from there as if nothing had happened. A budget stop ends in "stopped", the last update in "finished".
+
     The compute ledger: every metrics row (per update and seed) carries the cumulative `train_env_steps`
     (the rollouts PPO trains on, a robust method's withheld ones too), `scoring_env_steps` (rolled only to
     score or select levels: SFL's collection), `eval_env_steps` (the test set and the probe), their sum
@@ -427,11 +480,20 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     `on_update(update, total, row)` is called after every update (progress bars); `log(text)` gets
     the few lines worth telling a person (time estimate, checkpoints). The trackers of config["trackers"]
     (`trackers.settings`; absent: none) get every seed's row of every update as it is made."""
+    import contextlib
+
+    from sfl_cli import runs
+
+    lock = runs.writing(run_dir, log) if distributed.is_writer() else contextlib.nullcontext()
+    with lock, GracefulStop() as stopper:
+        return _run(config, Path(run_dir), resume, on_update, log, stopper)
+
+
+def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: GracefulStop) -> dict:
     import time
 
     from sfl_cli import runs, trackers
 
-    run_dir = Path(run_dir)
     trainer = trainer_for(config)
     seeds = [config["seed"] + i for i in range(config["seeds"])]
     seed_array = jnp.array(seeds, jnp.int32)
@@ -463,10 +525,13 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
         host_states = distributed.to_host(states)  # every host takes part; host 0 writes
         if not distributed.is_writer():
             return
+        # In this order, so that a kill between two writes leaves a run that resumes exactly: the metrics
+        # first (a resume keeps the rows before the checkpoint's update), then the checkpoint, the params
+        # (readers of an unfinished run take them from the checkpoint) and the status last.
+        runs.write_metrics(run_dir, rows)
         runs.save_checkpoint(run_dir, host_states, update, ledger.saved())
         for index, seed in enumerate(seeds):
             runs.save_params(run_dir, seed, jax.tree.map(lambda x: x[index], host_states.train_state.params))
-        runs.write_metrics(run_dir, rows)
         runs.write_json(run_dir / runs.STATUS, status)
 
     def out_of_time() -> bool:
@@ -475,7 +540,11 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     def out_of_budget() -> bool:
         return out_of_time() or (step_budget is not None and ledger.largest()["total_env_steps"] >= step_budget)
 
-    stop = distributed.agree(out_of_budget())  # only a resumed run can be: nothing of this session counted yet
+    def interrupted() -> bool:
+        return distributed.any_host(stopper.signal is not None)
+
+    # Only a resumed run can be out of budget here: nothing of this session counted yet.
+    stop = distributed.agree(out_of_budget()) or interrupted()
     while update < total and not stop:
         timings = {"time_refresh": 0.0}
         if every and update % every == 0:
@@ -518,15 +587,23 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
                 f"{per_update * total / 3600:.1f} h on this CPU (try --preset cpu)")
         if on_update is not None:
             on_update(update, total, rows[-len(seeds)])
-        stop = distributed.agree(out_of_budget())
-        if update % checkpoint_every == 0 or update == total or stop:
+        stop = distributed.agree(out_of_budget()) or interrupted()
+        if update % checkpoint_every == 0 and update < total and not stop:
             save("running")
-    finished = update >= total
-    if stop and not finished:
+    finished, budget_spent = update >= total, distributed.agree(out_of_budget())
+    if finished:
+        state = "finished"
+    elif budget_spent:
+        state = "stopped"
         spent = (f"{ledger.wall_seconds:.0f} s of training wall time" if out_of_time()
                  else f"{ledger.largest()['total_env_steps']:,} env steps")
         log(f"budget reached ({spent}) after {update} of {total} updates; continue with --resume")
-    save("finished" if finished else "stopped")
+    else:
+        state = "interrupted"
+        status["signal"] = stopper.signal or "on another host"
+        log(f"{status['signal']}: stopped after {update} of {total} updates with a checkpoint; continue with "
+            f"`sfl train --resume {run_dir}`")
+    save(state)
     tracking.close()
     host_curricula = distributed.to_host(states.curriculum)
     for index, seed in enumerate(seeds if distributed.is_writer() else []):
@@ -548,6 +625,8 @@ class TrainedRun:
     config: dict = struct.field(pytree_node=False)
     trainer: Trainer = struct.field(pytree_node=False)
     params: dict = struct.field(pytree_node=False)  # seed -> network parameters
+    update: int | None = struct.field(pytree_node=False, default=None)  # the update they are from (None: unknown)
+    source: str = struct.field(pytree_node=False, default="params")  # "params" (params/) or "checkpoint"
 
     @property
     def env_name(self) -> str:
@@ -559,7 +638,9 @@ class TrainedRun:
 
 
 def load_run(run_dir, seeds: list[int] | None = None) -> TrainedRun:
-    """The run in `run_dir` with the parameters of `seeds` (default: every seed of the run)."""
+    """The run in `run_dir` with the parameters of `seeds` (default: every seed of the run): of a finished
+    run from params/, of any other (being trained, stopped, interrupted, killed) from its last complete
+    checkpoint, the one file that holds every seed at one update (params/ may be a save ahead)."""
     from sfl_cli import runs
     from sfl_cli.errors import SflError
 
@@ -572,5 +653,13 @@ def load_run(run_dir, seeds: list[int] | None = None) -> TrainedRun:
             raise SflError(f"{run_dir} has seeds {', '.join(map(str, all_seeds))}, not {seed}")
     shapes = jax.eval_shape(trainer._init_one, jax.random.PRNGKey(0)).train_state.params
     template = jax.tree.map(lambda shape: np.zeros(shape.shape, shape.dtype), shapes)
+    status_path = Path(run_dir) / runs.STATUS
+    status = runs.read_json(status_path) if status_path.exists() else {}
+    if status.get("state") != "finished" and (Path(run_dir) / runs.CHECKPOINT).exists():
+        indices = {seed: all_seeds.index(seed) for seed in (seeds or all_seeds)}
+        params, update = runs.load_checkpoint_params(run_dir, indices, template)
+        return TrainedRun(path=Path(run_dir), config=config, trainer=trainer, params=params, update=update,
+                          source="checkpoint")
     params = {seed: runs.load_params(run_dir, seed, template) for seed in (seeds or all_seeds)}
-    return TrainedRun(path=Path(run_dir), config=config, trainer=trainer, params=params)
+    return TrainedRun(path=Path(run_dir), config=config, trainer=trainer, params=params,
+                      update=status.get("updates_done"))

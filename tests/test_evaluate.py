@@ -149,8 +149,10 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
     assert report["num_levels"] == 16
     alphas = ["0.01", "0.1", "1", "2", "5", "10", "20", "50", "100"]  # Minigrid's default list
     for row, seeds in zip(report["runs"], ([0, 1], [0])):
-        assert set(row) == {"run", "env", "method", "seeds", "mean_success", "cvar", *inputs.STATUS_KEYS}
+        assert set(row) == {"run", "env", "method", "seeds", "mean_success", "cvar", *inputs.STATUS_KEYS,
+                            *inputs.READ_KEYS}
         assert row["seeds"] == seeds and row["state"] == "finished" and row["updates_done"] == row["updates_total"] == 4
+        assert row["params_from"] == "params" and row["params_update"] == 4 and row["trained_by"] is None
         assert list(row["cvar"]) == alphas and row["env"] == "minigrid"
         for stats in [row["mean_success"], *row["cvar"].values()]:
             assert set(stats) == {"mean", "se", "per_seed"} and len(stats["per_seed"]) == len(seeds)

@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> None:
         code = command.main(args=argv, prog_name="sfl", standalone_mode=False)
     except SflError as error:
         stderr.print(f"sfl: error: {error}", highlight=False, markup=False, soft_wrap=True)
-        sys.exit(1)
+        sys.exit(getattr(error, "exit_code", 1))  # 1, or the error's own (a locked run: 75)
     except (typer.Abort, KeyboardInterrupt):
         stderr.print("sfl: interrupted; no partial output was left", highlight=False)
         sys.exit(130)

@@ -75,7 +75,12 @@ def train(
                                     "is found on SLURM, Open MPI, Kubernetes and Cloud TPU; elsewhere set "
                                     "JAX_COORDINATOR_ADDRESS=HOST:PORT, SFL_NUM_PROCESSES and SFL_PROCESS_ID."),
 ):
-    """Train PPO on a curriculum; writes a run directory that every evaluation command reads."""
+    """Train PPO on a curriculum; writes a run directory that every evaluation command reads.
+
+    One process trains a run directory at a time (a second is refused, exit code 75). SIGTERM or SIGINT
+    stops it at the next update with a checkpoint: status.json says "interrupted", the exit code is 128 +
+    the signal (143, 130) and `--resume` goes on exactly; a second signal ends it at once (docs/runs.md)."""
+    import contextlib
     import time
 
     from sfl_cli import config as configuration
@@ -136,11 +141,30 @@ def train(
         else:
             print_dry_run(str(run_dir), shown, cost, device_memory)
         return
-    if resume is not None and distributed.is_writer():
-        runs.write_json(run_dir / runs.CONFIG, config)
-    elif resume is None and distributed.is_writer():
-        runs.create(run_dir, config)
-    config.pop("versions", None)
+    say = lambda text: stderr.print(text, highlight=False, markup=False, soft_wrap=True)
+    with runs.writing(run_dir, say) if distributed.is_writer() else contextlib.nullcontext():
+        if resume is not None:  # again, under the lock: from the updates done now
+            config = plan.resume_config(resume, updates, time_budget, step_budget)
+        if resume is not None and distributed.is_writer():
+            runs.write_json(run_dir / runs.CONFIG, config)
+        elif resume is None and distributed.is_writer():
+            runs.create(run_dir, config)
+        config.pop("versions", None)
+        status = _train(config, run_dir, resume is not None, say)
+    code = training.exit_code(status)
+    if distributed.is_writer():
+        if as_json:
+            print_json({"run": str(run_dir), **status})
+        else:
+            print_run(runs.summarize(run_dir))
+    if code:
+        raise typer.Exit(code)
+
+
+def _train(config: dict, run_dir: Path, resume: bool, say) -> dict:
+    """training.run with a progress bar on stderr."""
+    from sfl_cli import train as training
+
     backends = config.get("trackers", {}).get("backends")
     logging = f", logging to {' and '.join(backends)}" if backends else ""
     stderr.print(f"training {config['env']['name']} with {config['method']} ({config['preset']} preset, "
@@ -155,14 +179,7 @@ def train(
                     f"return {row['mean_return']:.2f} · success {row['success_rate']:.2f}{test}")
             progress.update(task, completed=done, info=info)
 
-        status = training.run(config, run_dir, resume=resume is not None, on_update=on_update,
-                              log=lambda text: stderr.print(text, highlight=False))
-    if not distributed.is_writer():
-        return
-    if as_json:
-        print_json({"run": str(run_dir), **status})
-    else:
-        print_run(runs.summarize(run_dir))
+        return training.run(config, run_dir, resume=resume, on_update=on_update, log=say)
 
 
 MEMORY_ROWS = {"parameters": "parameters", "optimizer_state": "optimizer state (Adam)",

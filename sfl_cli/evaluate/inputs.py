@@ -13,6 +13,10 @@ from sfl_cli.errors import SflError
 
 SEED_SUFFIX = ":seed="
 STATUS_KEYS = ("updates_done", "updates_total", "state", "total_env_steps", "wall_seconds")
+# Beside them, in each run's report row: `params_update` (the update its parameters are from: the last
+# complete checkpoint's, unless finished), `params_from` ("params" or "checkpoint") and `trained_by` (the
+# process training it right now: {pid, host, since}; None when none is).
+READ_KEYS = ("params_update", "params_from", "trained_by")
 STEPS_TOLERANCE = 0.10  # runs whose total_env_steps differ by more are not compute-matched
 
 
@@ -75,16 +79,19 @@ def load_runs(texts: list[str], warn=lambda text: None) -> list[EvalRun]:
         depth += 1
     if depth > 1:
         warn(f"runs share a directory name; labelled by their paths: {', '.join(labels)}")
-    return [EvalRun(label=label, trained=run, status=run_status(run.path)) for label, run in zip(labels, loaded)]
+    return [EvalRun(label=label, trained=run, status=run_status(run.path, run)) for label, run in zip(labels, loaded)]
 
 
-def run_status(run_dir) -> dict:
+def run_status(run_dir, trained: train.TrainedRun | None = None) -> dict:
     """What a run did, from RUN/status.json: updates_done, updates_total, state (finished, stopped,
-    running), total_env_steps, wall_seconds; None for what it does not record (runs written before the
-    compute ledger have no total_env_steps or wall_seconds)."""
+    interrupted, running), total_env_steps, wall_seconds; None for what it does not record (runs written
+    before the compute ledger have no total_env_steps or wall_seconds). With the `trained` run read from
+    it: what was read (READ_KEYS)."""
     path = Path(run_dir) / run_files.STATUS
     status = run_files.read_json(path) if path.exists() else {}
-    return {key: status.get(key) for key in STATUS_KEYS}
+    read = {} if trained is None else {"params_update": trained.update, "params_from": trained.source,
+                                       "trained_by": run_files.holder(run_dir)}
+    return {**{key: status.get(key) for key in STATUS_KEYS}, **read}
 
 
 def status_warnings(runs: list[EvalRun]) -> list[str]:
@@ -92,11 +99,20 @@ def status_warnings(runs: list[EvalRun]) -> list[str]:
     lines = []
     for run in runs:
         status = run.status
-        if status["state"] is None:
+        if status.get("trained_by") is not None:
+            lines.append(f"warning: {run.label} is being trained now (by {run_files.describe_holder(status['trained_by'])})"
+                         f": evaluating its last complete checkpoint, update {status['params_update']} of "
+                         f"{status['updates_total']}")
+        elif status["state"] is None:
             lines.append(f"warning: {run.label} has no status.json; cannot tell whether it finished training")
         elif status["state"] != "finished":
-            lines.append(f"warning: {run.label} is {status['state']} at {status['updates_done']} of "
-                         f"{status['updates_total']} updates: it is compared before the end of its training")
+            at = status["updates_done"] if status.get("params_update") is None else status["params_update"]
+            if status["state"] == "running" and "trained_by" in status:  # read, and no process holds its lock
+                lines.append(f"warning: {run.label} ended while training (killed?): evaluating its last complete "
+                             f"checkpoint, update {at} of {status['updates_total']}")
+            else:
+                lines.append(f"warning: {run.label} is {status['state']} at {at} of "
+                             f"{status['updates_total']} updates: it is compared before the end of its training")
     steps = {run.label: run.status["total_env_steps"] for run in runs if run.status["total_env_steps"] is not None}
     if len(set(steps.values())) > 1 and max(steps.values()) > (1 + STEPS_TOLERANCE) * min(steps.values()):
         listed = ", ".join(f"{label} {value:,}" for label, value in steps.items())
