@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -76,6 +77,101 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(tmp_path):
     whole, parts = runs.read_metrics(tmp_path / "whole"), runs.read_metrics(tmp_path / "parts")
     assert [r["update"] for r in parts] == [0, 1, 2, 3]
     assert [r["loss"] for r in parts] == [r["loss"] for r in whole]
+
+
+def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(tmp_path):
+    """The signal arrives during update 2's callback (as from outside, between two updates): the run stops at
+    that update boundary, checkpointed and "interrupted"; the signal handlers are put back; resuming gives
+    the uninterrupted run's parameters and metrics bit for bit. (tests/test_train.py's slow tier sends it from
+    outside, to `sfl train` itself.)"""
+    config = tiny("minigrid", "sfl")  # compiled once, with test_run_directory
+    runs.create(tmp_path / "whole", config)
+    train.run(config, tmp_path / "whole", log=lambda text: None)
+    runs.create(tmp_path / "parts", config)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    send = lambda done, total, row: os.kill(os.getpid(), signal.SIGTERM) if done == 2 else None
+    told = []
+    status = train.run(config, tmp_path / "parts", on_update=send, log=told.append)
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+    assert status["state"] == "interrupted" and status["signal"] == "SIGTERM" and status["updates_done"] == 2
+    assert train.exit_code(status) == 128 + signal.SIGTERM == 143
+    assert json.loads((tmp_path / "parts" / "status.json").read_text()) == status
+    assert any("SIGTERM: stopped after 2 of 4 updates" in line and "--resume" in line for line in told), told
+    assert [r["update"] for r in runs.read_metrics(tmp_path / "parts")] == [0, 1]
+    assert (tmp_path / "parts" / runs.LOCK).read_text() == ""  # released
+    status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
+    assert status["state"] == "finished" and "signal" not in status and train.exit_code(status) == 0
+    for x, y in zip(jax.tree.leaves(final_params(tmp_path / "whole", config, 0)),
+                    jax.tree.leaves(final_params(tmp_path / "parts", config, 0))):
+        np.testing.assert_array_equal(x, y)
+    whole, parts = runs.read_metrics(tmp_path / "whole"), runs.read_metrics(tmp_path / "parts")
+    assert [r["loss"] for r in parts] == [r["loss"] for r in whole] and len(parts) == 4
+
+
+def test_a_second_signal_is_left_to_the_system():
+    """After the first SIGTERM or SIGINT both signals take the system's default action (the process ends at
+    once: a test cannot let it happen in-process), and the previous handlers come back afterwards."""
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with train.GracefulStop() as stopper:
+        assert stopper.signal is None and signal.getsignal(signal.SIGINT) == stopper._note
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stopper.signal == "SIGINT"
+        assert signal.getsignal(signal.SIGTERM) == signal.getsignal(signal.SIGINT) == signal.SIG_DFL
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+    assert train.exit_code({"state": "interrupted", "signal": "SIGINT"}) == 130
+    assert train.exit_code({"state": "stopped"}) == train.exit_code({"state": "finished"}) == 0
+
+
+# Slow tier: `sfl train` in a process of its own compiles its program there (about a minute on 2 busy cores).
+@pytest.mark.slow
+def test_sfl_train_sigterm_then_resume_equals_an_uninterrupted_run(run_cli, tmp_path):
+    """`sfl train`, TERMed from outside once status.json shows an update: while it trains a second writer is
+    refused naming it, and an evaluation reads its last checkpoint and says so; it exits 143 with the state
+    interrupted; `sfl train --resume` continues it to the uninterrupted run's parameters, bit for bit. Both
+    stop at the same update through a step budget (the total of updates, and so the lr anneal, unchanged)."""
+    import time
+
+    from sfl_cli.evaluate import inputs
+
+    run_dir, log = tmp_path / "run", tmp_path / "log"
+    command = [Path(sys.executable).parent / "sfl", "train", "--env", "minigrid", "--method", "dr", "--preset", "cpu",
+               *tiny_cli_sets("minigrid"), "--updates", "100000", "--out", run_dir]  # checkpoints every update
+    with open(log, "w") as stderr:
+        child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr)
+    try:
+        deadline = time.monotonic() + 900
+        while not ((run_dir / "status.json").exists() and runs.read_json(run_dir / "status.json")["updates_done"]):
+            assert child.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.05)
+        code, out, err = run_cli("train", "--resume", run_dir)
+        assert code == 75 and out == "" and f"is being trained by pid {child.pid} on host {socket.gethostname()}" in err
+        [read] = inputs.load_runs([str(run_dir)])
+        assert read.status["trained_by"]["pid"] == child.pid and read.status["params_from"] == "checkpoint"
+        assert read.status["params_update"] >= 1
+        [warning] = inputs.status_warnings([read])
+        assert "is being trained now" in warning and "last complete checkpoint" in warning
+        child.send_signal(signal.SIGTERM)
+        assert child.wait(timeout=600) == 128 + signal.SIGTERM, log.read_text()
+    finally:
+        child.kill()
+        child.wait()
+    status = runs.read_json(run_dir / "status.json")
+    assert status["state"] == "interrupted" and status["signal"] == "SIGTERM", status
+    assert "SIGTERM: stopped after" in log.read_text() and runs.holder(run_dir) is None
+    done, per_update = status["updates_done"], 4 * 8
+    assert [row["update"] for row in runs.read_metrics(run_dir)] == list(range(done))
+    code, out, err = run_cli("train", "--resume", run_dir, "--step-budget", (done + 2) * per_update, "--json")
+    assert code == 0, err
+    assert json.loads(out)["state"] == "stopped" and json.loads(out)["updates_done"] == done + 2
+
+    config = tiny("minigrid", "dr", **{"ppo.updates": 100000, "run.step_budget": (done + 2) * per_update})
+    runs.create(tmp_path / "whole", config)
+    assert train.run(config, tmp_path / "whole", log=lambda text: None)["updates_done"] == done + 2
+    for x, y in zip(jax.tree.leaves(final_params(tmp_path / "whole", config, 0)),
+                    jax.tree.leaves(final_params(run_dir, config, 0))):
+        np.testing.assert_array_equal(x, y)
+    whole, parts = runs.read_metrics(tmp_path / "whole"), runs.read_metrics(run_dir)
+    assert [r["loss"] for r in parts] == [r["loss"] for r in whole] and len(parts) == done + 2
 
 
 def _free_port() -> int:
