@@ -1,7 +1,8 @@
 """The one run-directory format, written by `sfl train` and read by every evaluation command.
 
     config.json          resolved config, env, method, seeds, package versions
-    status.json          updates done of total, elapsed seconds, finished or stopped
+    status.json          updates done of total, the ledger's counters, state: running, finished, stopped (a
+                         budget), interrupted (a signal: `signal` names it)
     params/seed-S.msgpack  network parameters of seed S (flax msgpack; no pickle)
     metrics.parquet      one row per update and seed
     buffer-seed-S.parquet  the curriculum's final buffer of seed S as a level set (with scores), if any
@@ -126,14 +127,14 @@ def holder(run_dir) -> dict | None:
     """Who trains `run_dir` now: its lock holder's {pid, host, since} ({} if it has not written them yet),
     or None when no process holds the lock (or the filesystem cannot tell). Takes no lock a writer would
     notice for longer than the probe itself."""
-    import fcntl
-
     path = _lock_path(run_dir)
     if path in _HELD:
         return dict(_HELD[path])
     try:
+        import fcntl
+
         descriptor = os.open(path, os.O_RDONLY)
-    except OSError:
+    except (ImportError, OSError):  # no POSIX locks here (Windows), or no lock file: nobody holds it
         return None
     try:
         try:
@@ -150,9 +151,8 @@ def holder(run_dir) -> dict | None:
 def writing(run_dir, log=lambda text: None):
     """Hold `run_dir`'s writer lock for the block (creating the directory), or raise RunLocked naming the
     holder. Re-entrant within a process. A record left by a holder that died is taken over, and `log` told
-    whose it was; where the filesystem has no locks `log` is warned and the block runs unlocked."""
-    import fcntl
-
+    whose it was; where the filesystem (or the system) has no locks `log` is warned and the block runs
+    unlocked."""
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
         raise SflError(f"{run_dir} exists and is not a directory")
@@ -165,6 +165,13 @@ def writing(run_dir, log=lambda text: None):
         descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as error:
         raise SflError(f"cannot create the lock file {path}: {error.strerror}")
+    try:
+        import fcntl
+    except ImportError:
+        os.close(descriptor)
+        log(f"warning: this system has no POSIX file locks; a second writer of {run_dir} would not be refused")
+        yield {}
+        return
     locked = True
     try:
         for attempt in range(LOCK_TRIES):

@@ -55,8 +55,10 @@ def train(
                                                 "resumable. With --resume, 0 removes the run's step budget (and "
                                                 "--time-budget '' its time budget)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/ENV-METHOD-TIMESTAMP)."),
-    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory (after a kill, "
-                                          "a budget stop, or to extend it with --updates). Only --updates, "
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory (after "
+                                          "SIGTERM/SIGINT, a kill, a budget stop, or to extend it with --updates), "
+                                          "exactly as if it had not stopped; refused (exit 75) while another process "
+                                          "trains it. Only --updates, "
                                           "--time-budget and --step-budget may change; options that change what "
                                           "the run is are refused."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Resolve and validate everything, print the resolved "
