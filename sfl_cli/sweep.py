@@ -125,8 +125,9 @@ class _Where:
     def __init__(self, path: Path, text: str):
         self.path, self.text = path, text
 
-    def error(self, message: str, key: str | None = None, after: str | None = None) -> SflError:
-        line = spec_line(self.text, key, after) if key is not None else None
+    def error(self, message: str, key: str | tuple | None = None, after: str | None = None) -> SflError:
+        keys = (key,) if isinstance(key, str) else key or ()
+        line = next(filter(None, (spec_line(self.text, name, after) for name in keys)), None)
         return SflError(f"{self.path}{f':{line}' if line else ''}: {message}")
 
 
@@ -284,9 +285,10 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
             values = {key: grid.get(key) for key in RUN_KEYS}
             values["set"] = _set_strings(grid.get("set", {}), where) + _set_strings(variant_sets, where, variant)
             values.update({key: budget[key] for key in ("updates", "step_budget", "time_budget") if key in budget})
-            seed_part = "" if len(groups) == 1 else f"-s{group[0]}" + (f"-{group[-1]}" if len(group) > 1 else "")
-            name = template.format(**keys, score=values["score"] or "") if template else "-".join(
-                part for part in (env, method, values["score"], variant, keys["budget"]) if part) + seed_part
+            seed_text = str(group[0]) + (f"-{group[-1]}" if len(group) > 1 else "")
+            name = template.format(**{**keys, "seed": seed_text}, score=values["score"] or "") if template else "-".join(
+                part for part in (env, method, values["score"], variant, keys["budget"]) if part) + (
+                f"-s{seed_text}" if len(groups) > 1 else "")
             keys["name"] = name
             if any(all(keys.get(key) == value for key, value in item.items()) for item in exclude):
                 continue
@@ -328,7 +330,7 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
             configuration.resolve(run.env, run.method, run.preset, None, overrides)
         except SflError as error:
             key = next((k for k, _ in run.sets if k in str(error)), None)
-            raise where.error(f"run {run.name}: {error}", key.split(".")[-1] if key else "grid") from None
+            raise where.error(f"run {run.name}: {error}", (key, key.split(".")[-1]) if key else "grid") from None
     cache = settings.get("compilation_cache", "jax-cache")
     return Sweep(spec_path=spec_path, out=Path(out), executor=executor, concurrent=concurrent,
                  compilation_cache=cache or None, runs=expanded, slurm=slurm)
@@ -352,10 +354,9 @@ def record(sweep: Sweep, write: bool = True) -> list[Run]:
     stored = runs.read_json(path)["runs"] if path.exists() else {}
     for run in sweep.runs:
         if run.name in stored and stored[run.name] != run.record():
-            old = json.dumps(stored[run.name], indent=1, sort_keys=True).splitlines()
-            new = json.dumps(run.record(), indent=1, sort_keys=True).splitlines()
-            changes = [line.strip() for line in difflib.unified_diff(old, new, lineterm="", n=0)
-                       if line[:1] in "+-" and not line.startswith(("+++", "---"))]
+            old, new = stored[run.name], run.record()
+            changes = [f"{key}: {json.dumps(old.get(key))} -> {json.dumps(new.get(key))}"
+                       for key in sorted({*old, *new}) if old.get(key) != new.get(key)]
             raise SflError(f"{sweep.spec_path} changes run {run.name} of {sweep.out} ({'; '.join(changes)}); a sweep "
                            f"continues the runs it started as they are: restore the spec, name the changed run "
                            f"differently, or give another --out")
@@ -474,6 +475,8 @@ class RunJob:
     SLURM, submitit calls `checkpoint` at preemption and at the time limit: the child is sent SIGTERM (it
     checkpoints at its next update boundary) and the same job is requeued, to resume."""
 
+    program: list[str] | None = None  # the `sfl` to run (default this Python's `-m sfl_cli`; tests swap it)
+
     def __init__(self, run: Run, out: Path, env: dict | None = None):
         self.run, self.out, self.env = run, Path(out).absolute(), env
         self._child = None
@@ -489,7 +492,8 @@ class RunJob:
             with open(log, "a") as handle:
                 handle.write(f"# {why}: {command_line(args)}\n")
                 handle.flush()
-                self._child = subprocess.Popen([sys.executable, "-m", "sfl_cli", *args], stdout=handle,
+                program = self.program or [sys.executable, "-m", "sfl_cli"]
+                self._child = subprocess.Popen([*program, *args], stdout=handle,
                                                stderr=subprocess.STDOUT, env=self.env)
                 code = self._child.wait()
                 self._child = None
@@ -568,13 +572,21 @@ def _local_job(job: RunJob, on_event) -> dict:
 def slurm_executor(sweep: Sweep):
     """submitit's SLURM executor with the spec's [slurm] settings; SflError when submitit is not installed or
     sbatch is not on PATH (a machine that cannot submit to SLURM)."""
+    if shutil.which("sbatch") is None:
+        raise SflError("the slurm executor needs sbatch on PATH (run the sweep on a SLURM login node), or use "
+                       "--executor local")
+    try:
+        reached = subprocess.run(["sinfo", "-h", "-o", "%P"], capture_output=True, text=True, timeout=30)
+        problem = None if reached.returncode == 0 else (reached.stderr.strip().splitlines() or ["no answer"])[-1]
+    except (OSError, subprocess.TimeoutExpired) as error:
+        problem = str(error)
+    if problem is not None:
+        raise SflError(f"SLURM is not reachable from here (sinfo: {problem}); check that slurmctld runs and "
+                       "slurm.conf is found, or use --executor local")
     try:
         import submitit
     except ImportError:
         raise SflError("the slurm executor needs submitit: pip install \"sfl-cli[cluster]\"") from None
-    if shutil.which("sbatch") is None:
-        raise SflError("the slurm executor needs sbatch on PATH (run the sweep on a SLURM login node), or use "
-                       "--executor local")
     from sfl_cli.plan import parse_duration
 
     executor = submitit.AutoExecutor(folder=str(sweep.out.absolute() / "slurm" / "%j"), cluster="slurm")

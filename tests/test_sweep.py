@@ -1,0 +1,206 @@
+"""`sfl sweep`: a spec's grid expanded into named runs (hand-worked), run by the local executor (against a stand-in
+for `sfl train`, tests/fake_train.py: idempotent, resuming a killed run, snapshots at each budget), a changed spec
+refused, bad input refused before anything starts, and (slow tier) real runs on the local executor and on a
+one-node SLURM."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sfl_cli import sweep as sweeps
+from sfl_cli.errors import SflError
+
+ROOT = Path(__file__).resolve().parents[1]
+FAKE = [sys.executable, str(Path(__file__).with_name("fake_train.py"))]
+
+GRID = """\
+[sweep]
+out = "{out}"
+concurrent = 2
+
+[grid]
+envs = ["minigrid"]
+methods = ["dr", "sfl"]
+preset = "cpu"
+seeds = [0, 1]
+updates = 5
+step_budget = 1e6
+set = { "eval.every" = 0 }
+exclude = [{ method = "sfl", seed = 1 }]
+
+[[grid.cells]]
+match = { method = "sfl" }
+updates = 7
+set = { "sfl.buffer_size" = 4 }
+"""
+
+
+def write(tmp_path, text):
+    path = tmp_path / "spec.toml"
+    path.write_text(text.replace("{out}", str(tmp_path / "exp")))
+    return path
+
+
+@pytest.fixture
+def fake_train(monkeypatch):
+    monkeypatch.setattr(sweeps.RunJob, "program", FAKE)
+
+
+def test_the_grid_expands_into_named_runs_with_their_commands(tmp_path):
+    sweep = sweeps.load(write(tmp_path, GRID))
+    assert [run.name for run in sweep.runs] == ["minigrid-dr-s0", "minigrid-dr-s1", "minigrid-sfl-s0"]
+    sfl = sweep.runs[2]
+    assert (sfl.updates, sfl.step_budget, sfl.seed, sfl.seeds) == (7, 1_000_000, 0, 1)
+    assert sfl.train_args("D") == ["train", "--env", "minigrid", "--method", "sfl", "--preset", "cpu", "--seed", "0",
+                                   "--seeds", "1", "--out", "D", "--updates", "7", "--step-budget", "1000000",
+                                   "--set", "eval.every=0", "--set", "sfl.buffer_size=4"]
+    assert sweep.runs[1].train_args("D")[7:11] == ["--seed", "1", "--seeds", "1"]
+    # seed groups: one program per group; variants and budgets name their runs; a template renames them
+    text = """[sweep]\nout = "x"\n[grid]\nenvs = ["jaxnav"]\nmethods = ["plr"]\nscore = "learnability"
+seed_groups = [[0, 1, 2], [3, 4, 5]]\nvariants = { fast = { "ppo.lr" = 1e-3 }, slow = { ppo = { lr = 1e-4 } } }
+budgets = [{ name = "1M", step_budget = 1e6 }, { name = "30s", time_budget = "30s" }]\n"""
+    runs = sweeps.load(write(tmp_path, text)).runs
+    assert [run.name for run in runs][:3] == ["jaxnav-plr-learnability-fast-1M-s0-2",
+                                              "jaxnav-plr-learnability-fast-30s-s0-2",
+                                              "jaxnav-plr-learnability-slow-1M-s0-2"]
+    assert len(runs) == 8 and {(run.seed, run.seeds) for run in runs} == {(0, 3), (3, 3)}
+    assert runs[2].sets == (("ppo.lr", "0.0001"),) and (runs[1].time_budget, runs[1].step_budget) == ("30s", None)
+    named = sweeps.load(write(tmp_path, text.replace("[grid]", "[grid]\nname = \"{method}-{variant}-{budget}-{seed}\"")
+                              .replace("[[0, 1, 2], [3, 4, 5]]", "[[0, 1, 2]]"))).runs
+    assert named[0].name == "plr-fast-1M-0-2"
+
+
+def test_dry_run_lists_every_command_and_writes_nothing(tmp_path, run_cli):
+    spec = write(tmp_path, GRID)
+    code, out, _ = run_cli("sweep", spec, "--dry-run", "--json")
+    assert code == 0
+    rows = json.loads(out)["runs"]
+    assert [row["next"] for row in rows] == ["start"] * 3
+    assert rows[0]["command"].startswith("sfl train --env minigrid --method dr --preset cpu --seed 0 --seeds 1 --out ")
+    assert not (tmp_path / "exp").exists()
+
+
+def test_local_runs_are_idempotent_and_a_killed_run_resumes(tmp_path, run_cli, fake_train, monkeypatch):
+    spec = write(tmp_path, GRID)
+    monkeypatch.setenv("FAKE_KILL", "minigrid-dr-s1")
+    monkeypatch.setenv("FAKE_KILL_AT", "2")
+    code, out, err = run_cli("sweep", spec, "--json")
+    assert code == 1 and "1 of 3 runs failed (minigrid-dr-s1" in err
+    rows = {row["name"]: row for row in json.loads(out)}
+    assert rows["minigrid-dr-s0"]["state"] == "finished" and rows["minigrid-dr-s0"]["updates_done"] == 5
+    assert rows["minigrid-sfl-s0"]["updates_done"] == 7 and rows["minigrid-sfl-s0"]["stopped_by"] == "updates"
+    assert (rows["minigrid-dr-s1"]["state"], rows["minigrid-dr-s1"]["updates_done"]) == ("running", 2)
+    code, out, _ = run_cli("sweep", spec, "--dry-run")
+    assert "minigrid-dr-s0: done" in out and f"minigrid-dr-s1: sfl train --resume {tmp_path}/exp/runs/minigrid-dr-s1" in out
+    logs = {name: sweeps.log_path(tmp_path / "exp", name).read_text() for name in rows}
+    assert run_cli("sweep", spec)[0] == 0  # resumes the killed run only
+    assert sweeps.log_path(tmp_path / "exp", "minigrid-dr-s0").read_text() == logs["minigrid-dr-s0"]
+    assert "# resume (running): sfl train --resume" in sweeps.log_path(tmp_path / "exp", "minigrid-dr-s1").read_text()
+    code, out, _ = run_cli("sweep", "status", tmp_path / "exp", "--json")
+    assert [(row["state"], row["updates_done"]) for row in json.loads(out)] == [("finished", 5), ("finished", 5),
+                                                                                ("finished", 7)]
+    code, out, _ = run_cli("sweep", "status", tmp_path / "exp")
+    assert code == 0 and "minigrid-sfl-s0" in out and "7/7" in out and "updates" in out
+
+
+def test_a_changed_spec_is_refused_with_the_difference_and_new_runs_are_added(tmp_path, run_cli, fake_train):
+    spec = write(tmp_path, GRID)
+    assert run_cli("sweep", spec)[0] == 0
+    spec.write_text(spec.read_text().replace("updates = 5", "updates = 6"))
+    code, out, err = run_cli("sweep", spec)
+    assert code == 1 and out == "" and "changes run minigrid-dr-s0" in err
+    assert "(updates: 5 -> 6)" in err
+    spec.write_text(spec.read_text().replace("updates = 6", "updates = 5").replace("seeds = [0, 1]", "seeds = [0, 1, 2]"))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert "minigrid-dr-s2: sfl train --env" in out and "minigrid-dr-s0: done" in out
+    assert run_cli("sweep", spec)[0] == 0
+    assert set(json.loads((tmp_path / "exp" / "sweep.json").read_text())["runs"]) == {
+        "minigrid-dr-s0", "minigrid-dr-s1", "minigrid-dr-s2", "minigrid-sfl-s0", "minigrid-sfl-s2"}
+
+
+def test_snapshots_copy_the_run_at_each_budget(tmp_path, run_cli, fake_train):
+    # the fake trains 100 env steps and 1 s per update: the step budget (300) stops it at 3, the time budget
+    # (5 s) at 5, the updates (4) at 4 for the run whose time budget is removed by a cell
+    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr", "sfl"]
+updates = 10\nstep_budget = 300\ntime_budget = "5s"\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    for name in ("minigrid-dr", "minigrid-sfl"):
+        assert json.loads((exp / "steps" / name / "status.json").read_text())["updates_done"] == 3
+        assert json.loads((exp / "time" / name / "status.json").read_text())["updates_done"] == 5
+    log = sweeps.log_path(exp, "minigrid-dr").read_text()
+    assert f"# resume to the time budget: sfl train --resume {exp}/runs/minigrid-dr --step-budget 0" in log
+    code, out, _ = run_cli("sweep", "status", exp, "--json")
+    assert [(row["stopped_by"], row["snapshots"]) for row in json.loads(out)] == [("time", ["steps", "time"])] * 2
+    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 2
+
+
+@pytest.mark.parametrize("text, expected", [
+    ('[sweep]\nout = "x"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nupdate = 5\n',
+     "spec.toml:6: unknown key 'update' in [grid]; did you mean updates?"),
+    ('[sweep]\nout = "x"\n\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr", "sfll"]\n',
+     "spec.toml:6: unknown method 'sfll'; choose one of:"),
+    ('[sweep]\nout = "x"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nexclude = [{ env = "minigrid" }]\n',
+     "spec.toml:3: the grid is empty"),
+    ('[sweep]\nout = "x"\n[grid]\nenvs = ["minigrid"]\nmethods = []\n', "spec.toml:3: the grid is empty"),
+    ('[sweep]\nout = "x"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\n\ntime_budget = "30 minutes"\n',
+     "spec.toml:7: cannot read the duration '30 minutes'"),
+    ('[sweep]\nout = "x"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nstep_budget = "5M"\n',
+     "spec.toml:6: step_budget must be a positive whole number of env steps"),
+    ('[sweep]\nout = "x"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nset = { "ppo.lrr" = 1 }\n',
+     "spec.toml:6: run minigrid-dr: unknown config key 'ppo.lrr'; did you mean ppo.lr"),
+    ('[sweep]\nout = "x"\nexecutor = "ray"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\n',
+     "spec.toml:3: unknown executor 'ray'"),
+    ('[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\n[slurm]\npartition = "gpu"\ngpu = 1\n',
+     "spec.toml:6: unknown key 'gpu' in [slurm]; did you mean gpus?"),
+])
+def test_bad_specs_name_their_line_and_start_nothing(tmp_path, run_cli, text, expected):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(text)
+    code, out, err = run_cli("sweep", spec, "--out", tmp_path / "exp")
+    assert code == 1 and out == "" and err.startswith(f"sfl: error: {spec.parent}/{expected}"), err
+    assert not (tmp_path / "exp").exists()
+
+
+def test_slurm_without_sbatch_is_refused_before_anything_is_written(tmp_path, run_cli, monkeypatch):
+    monkeypatch.setattr(sweeps.shutil, "which", lambda name: None)  # a machine without SLURM's commands
+    code, out, err = run_cli("sweep", write(tmp_path, GRID), "--executor", "slurm")
+    assert code == 1 and "the slurm executor needs sbatch on PATH" in err and not (tmp_path / "exp").exists()
+
+
+def test_a_second_driver_on_one_experiment_is_refused(tmp_path):
+    with sweeps.lock(tmp_path / "exp"):
+        with pytest.raises(SflError, match=f"is being run by another `sfl sweep` \\(pid {os.getpid()} on "):
+            with sweeps.lock(tmp_path / "exp"):
+                pass
+    with sweeps.lock(tmp_path / "exp"):  # released
+        pass
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_again(tmp_path):
+    sweep = sweeps.load(write(tmp_path, GRID))
+    run = sweep.runs[0]
+    directory = sweeps.run_dir(sweep.out, run)
+    directory.mkdir(parents=True)
+    (directory / "config.json").write_text("{}")
+    assert sweeps.next_step(run, sweep.out, act=False)[1].startswith("start again") and directory.exists()
+    assert sweeps.next_step(run, sweep.out)[0] == run.train_args(directory) and not directory.exists()
+
+
+def test_an_unreachable_slurm_is_refused_before_anything_is_written(tmp_path, run_cli, monkeypatch):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name, script in (("sbatch", "exit 0"), ("sinfo", "echo 'sinfo: error: Unable to contact slurm controller' >&2; exit 1")):
+        (bin_dir / name).write_text(f"#!/bin/sh\n{script}\n")
+        (bin_dir / name).chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    code, out, err = run_cli("sweep", write(tmp_path, GRID), "--executor", "slurm")
+    assert code == 1 and "SLURM is not reachable from here (sinfo: sinfo: error: Unable to contact slurm controller)" in err
+    assert not (tmp_path / "exp").exists()
