@@ -479,10 +479,11 @@ class RunJob:
 
     def __init__(self, run: Run, out: Path, env: dict | None = None):
         self.run, self.out, self.env = run, Path(out).absolute(), env
+        self.program = self.program  # the class's, as the instance's: it travels to a SLURM node with the job
         self._child = None
 
-    def __getstate__(self):
-        return {"run": self.run, "out": self.out, "env": self.env, "_child": None}
+    def __getstate__(self):  # what submitit sends to the node: the run, not the child process
+        return {"run": self.run, "out": self.out, "env": self.env, "program": self.program, "_child": None}
 
     def __call__(self) -> dict:
         log = log_path(self.out, self.run)
@@ -493,8 +494,10 @@ class RunJob:
                 handle.write(f"# {why}: {command_line(args)}\n")
                 handle.flush()
                 program = self.program or [sys.executable, "-m", "sfl_cli"]
-                self._child = subprocess.Popen([*program, *args], stdout=handle,
-                                               stderr=subprocess.STDOUT, env=self.env)
+                # SLURM signals every process of the job at its time limit (submitit's USR2): only this
+                # process acts on it (`checkpoint`), so the child ignores it (and is sent SIGTERM instead)
+                self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
+                                               env=self.env, preexec_fn=_ignore_usr2)
                 code = self._child.wait()
                 self._child = None
             if code != 0:
@@ -503,21 +506,35 @@ class RunJob:
                                f"log in {log}")
         return runs.read_json(run_dir(self.out, self.run) / runs.STATUS)
 
-    def stop(self, timeout: float = 120.0) -> None:
-        """SIGTERM to the running `sfl train`, and wait for it to checkpoint and exit."""
+    def stop(self, timeout: float = 60.0) -> None:
+        """SIGTERM to the running `sfl train`, and wait for it to checkpoint and exit. Called from submitit's
+        signal handler while `__call__` waits on the child (holding Popen's wait lock), so this waits with
+        waitpid itself."""
         child = self._child
-        if child is not None and child.poll() is None:
-            child.send_signal(signal.SIGTERM)
+        if child is None or child.poll() is not None:
+            return
+        child.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
             try:
-                child.wait(timeout)
-            except subprocess.TimeoutExpired:
-                child.kill()
+                if os.waitpid(child.pid, os.WNOHANG)[0]:
+                    return
+            except ChildProcessError:
+                return
+            time.sleep(0.1)
+        child.kill()
 
     def checkpoint(self, *args, **kwargs):
         import submitit
 
         self.stop()
-        return submitit.helpers.DelayedSubmission(RunJob(self.run, self.out, self.env))
+        job = RunJob(self.run, self.out, self.env)
+        job.program = self.program
+        return submitit.helpers.DelayedSubmission(job)
+
+
+def _ignore_usr2() -> None:
+    signal.signal(signal.SIGUSR2, signal.SIG_IGN)
 
 
 # --- executors ------------------------------------------------------------------------------------------------

@@ -4,12 +4,15 @@ checkpoint.msgpack, status.json), 100 env steps and 1 s of wall time per update,
     fake_train.py train --env E --method M ... --out DIR [--updates N] [--step-budget S] [--time-budget T]
     fake_train.py train --resume DIR [--step-budget 0] [--time-budget '']
 
-FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
+FAKE_SLEEP=S: S seconds per update. SIGTERM: stop after the update, status "interrupted", exit 75 (as `sfl train`
+does). FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
 checkpoint and status "running", as a kill does."""
 
 import json
 import os
+import signal
 import sys
+import time
 from pathlib import Path
 
 args = sys.argv[2:]
@@ -41,10 +44,16 @@ seconds = lambda text: float(text.rstrip("s")) if text else None
 def save(state):
     status["state"] = state
     (run / "checkpoint.msgpack").write_bytes(b"x")
-    (run / "status.json").write_text(json.dumps(status))
+    (run / ".status.tmp").write_text(json.dumps(status))
+    os.replace(run / ".status.tmp", run / "status.json")  # atomic, as `sfl train` writes it
 
 
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
 while True:
+    if stop:
+        save("interrupted")
+        sys.exit(75)
     budget, limit = status["step_budget"], seconds(status["time_budget"])
     if status["updates_done"] >= status["updates_total"]:
         save("finished")
@@ -55,6 +64,8 @@ while True:
     status["updates_done"] += 1
     status["total_env_steps"] += 100
     status["wall_seconds"] += 1.0
+    time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
+    save("running")  # a checkpoint every update
     if kill is not None and status["updates_done"] == int(kill) and not (run / "killed").exists():
         (run / "killed").write_text("")
         save("running")

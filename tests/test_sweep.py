@@ -204,3 +204,49 @@ def test_an_unreachable_slurm_is_refused_before_anything_is_written(tmp_path, ru
     code, out, err = run_cli("sweep", write(tmp_path, GRID), "--executor", "slurm")
     assert code == 1 and "SLURM is not reachable from here (sinfo: sinfo: error: Unable to contact slurm controller)" in err
     assert not (tmp_path / "exp").exists()
+
+
+def slurm_or_skip():
+    if shutil.which("sbatch") is None:
+        pytest.skip("no sbatch on PATH: `.ci/slurm-setup.sh` (as root) starts a one-node SLURM for this test")
+    answer = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True)
+    if answer.returncode != 0 or not answer.stdout.strip():
+        pytest.skip(f"SLURM does not answer (sinfo: {answer.stderr.strip()[:200]}): run `.ci/slurm-setup.sh` as root")
+
+
+@pytest.mark.slow
+def test_a_sweep_on_slurm_runs_as_a_job_array_and_a_preempted_run_resumes(tmp_path, monkeypatch):
+    """Two runs as one submitit job array on a real one-node SLURM; one is sent the time-limit signal (USR2)
+    mid-run: submitit calls RunJob.checkpoint, the trainer is stopped with SIGTERM (state interrupted), the job
+    requeued, and the run resumed to its end. The trainer is the stand-in (real training is the laptop
+    pipeline's test)."""
+    slurm_or_skip()
+    monkeypatch.setattr(sweeps.RunJob, "program", FAKE)
+    monkeypatch.setenv("FAKE_SLEEP", "0.25")
+    text = """[sweep]\nout = "{out}"\nexecutor = "slurm"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr", "sfl"]
+updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
+    sweep = sweeps.load(write(tmp_path, text))
+    sweeps.record(sweep)
+    submitted = sweeps.submit_slurm(sweep, sweep.runs)
+    assert [job["name"] for job in submitted] == ["minigrid-dr", "minigrid-sfl"]
+    assert submitted[0]["job_id"].endswith("_0") and submitted[1]["job_id"].endswith("_1")  # one array
+    status = sweeps.run_dir(sweep.out, "minigrid-dr") / "status.json"
+    deadline = time.monotonic() + 60
+    while not (status.exists() and json.loads(status.read_text())["updates_done"] >= 1):
+        assert time.monotonic() < deadline, "the first job did not start within 60 s"
+        time.sleep(0.2)
+    subprocess.run(["scancel", "--signal=USR2", submitted[0]["job_id"]], check=True)
+    deadline = time.monotonic() + 90
+    rows = []
+    while time.monotonic() < deadline:
+        rows = sweeps.status(sweep.out)
+        if all(row["state"] == "finished" for row in rows):
+            break
+        # SLURM holds a requeued job for two minutes: let it start now
+        subprocess.run(["scontrol", "update", f"jobid={submitted[0]['job_id']}", "StartTime=now"], capture_output=True)
+        time.sleep(1)
+    assert [(row["state"], row["updates_done"]) for row in rows] == [("finished", 40), ("finished", 40)], rows
+    log = sweeps.log_path(sweep.out, "minigrid-dr").read_text()
+    assert "# start: sfl train --env minigrid --method dr" in log and "# resume (interrupted): sfl train --resume" in log
+    assert "# resume" not in sweeps.log_path(sweep.out, "minigrid-sfl").read_text()
+    assert [row["job_id"] for row in rows] == [job["job_id"] for job in submitted]
