@@ -38,8 +38,9 @@ SPEC = "sweep.json"
 EXECUTORS = ("local", "slurm")
 SWEEP_KEYS = {"out": "the experiment directory", "executor": "local or slurm", "concurrent": "local runs at once",
               "snapshots": "copy each run at each budget it reaches", "compilation_cache": "JAX's cache directory"}
+SELECT_KEYS = ("env", "method", "score", "name")  # what --only selects runs by
 GRID_KEYS = {"envs", "methods", "score", "preset", "seeds", "seed_groups", "updates", "step_budget", "time_budget",
-             "set", "variants", "budgets", "exclude", "cells", "name"}
+             "set", "variants", "budgets", "exclude", "cells", "name", "snapshots"}
 RUN_KEYS = ("score", "preset", "updates", "step_budget", "time_budget", "set")  # what a cell may override
 BUDGET_KEYS = {"name", "updates", "step_budget", "time_budget"}
 MATCH_KEYS = {"env", "method", "seed", "variant", "budget", "name"}
@@ -71,6 +72,10 @@ class Run:
         data = dataclasses.asdict(self)
         data["sets"] = dict(self.sets)
         return data
+
+    def kinds(self) -> tuple[str, ...]:
+        """The budgets the run has, as snapshot directories: "steps", "time"."""
+        return tuple(kind for kind, budget in zip(BUDGET_KINDS, (self.step_budget, self.time_budget)) if budget)
 
     def train_args(self, run_dir) -> list[str]:
         """`sfl train` arguments that start this run in `run_dir`."""
@@ -277,6 +282,9 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
             _check_keys(cell, {"match", *RUN_KEYS}, where, "[[grid.cells]]", "cells")
             _check_keys(cell.get("match", {}), MATCH_KEYS, where, "a cell's match", "match")
         template = grid.get("name")
+        grid_snapshots = grid.get("snapshots", snapshots)
+        if not isinstance(grid_snapshots, bool):
+            raise where.error(f"snapshots must be true or false, got {grid_snapshots!r}", "snapshots")
         grid_runs = []
         for env, method, group, (variant, variant_sets), budget in itertools.product(
                 env_list, method_list, groups, variants.items(), budgets):
@@ -307,7 +315,7 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
                                  preset=values["preset"] or "paper", score=values["score"], updates=updates,
                                  step_budget=_step_budget(values["step_budget"], where),
                                  time_budget=_time_budget(values["time_budget"], where), sets=sets,
-                                 snapshots=snapshots))
+                                 snapshots=grid_snapshots))
         expanded += grid_runs
     if not expanded:
         raise where.error("the grid is empty: every cell is excluded (or a list is empty); nothing to run", "grid")
@@ -317,9 +325,9 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
         raise where.error(f"two runs would be named {twice[0]!r}: give the grids a name = \"...\" template "
                           "({env}, {method}, {score}, {seed}, {variant}, {budget})", "name" if "name =" in text else "grid")
     for run in expanded:
-        if run.snapshots and not (run.step_budget and run.time_budget):
-            raise where.error(f"snapshots = true needs both a step_budget and a time_budget; run {run.name} has "
-                              f"{'no step_budget' if not run.step_budget else 'no time_budget'}", "snapshots")
+        if run.snapshots and not run.kinds():
+            raise where.error(f"snapshots = true copies a run at each of its budgets; run {run.name} has none "
+                              "(give step_budget or time_budget)", "snapshots")
         overrides = {**dict(run.sets), "seeds": str(run.seeds), "seed": str(run.seed)}
         if run.score is not None:
             try:
@@ -366,11 +374,12 @@ def record(sweep: Sweep, write: bool = True) -> list[Run]:
     return sweep.runs
 
 
-def stored_runs(out) -> list[str]:
+def stored_runs(out) -> dict[str, dict]:
+    """{name: run record} of the experiment directory, in the order they were added."""
     path = Path(out) / SPEC
     if not path.exists():
         raise SflError(f"{out} is not a sweep's experiment directory (no {SPEC}); start one with `sfl sweep SPEC.toml`")
-    return list(runs.read_json(path)["runs"])
+    return runs.read_json(path)["runs"]
 
 
 def stopped_by(status: dict) -> str | None:
@@ -405,11 +414,11 @@ def next_step(run: Run, out: Path, act: bool = True) -> tuple[list[str], str] | 
         return ["train", "--resume", str(directory)], f"resume ({status.get('state', 'killed')})"
     if not run.snapshots:
         return None
-    reached = set(BUDGET_KINDS if reason == "updates" else (reason,))
+    reached = set(run.kinds() if reason == "updates" else (reason,))
     for kind in reached:
         if act and not snapshot_path(out, kind, run.name).exists():
             snapshot(directory, snapshot_path(out, kind, run.name))
-    missing = [kind for kind in BUDGET_KINDS if kind not in reached and not snapshot_path(out, kind, run.name).exists()]
+    missing = [kind for kind in run.kinds() if kind not in reached and not snapshot_path(out, kind, run.name).exists()]
     if not missing:
         return None
     remove = ["--step-budget", "0"] if missing[0] == "time" else ["--time-budget", ""]
@@ -429,9 +438,23 @@ def command_line(args: list[str]) -> str:
     return shlex.join(["sfl", *args])
 
 
-def plan(sweep: Sweep) -> list[tuple[Run, tuple[list[str], str] | None]]:
-    """[(run, its next `sfl train` arguments and why, or None when done)], writing nothing."""
-    return [(run, next_step(run, sweep.out, act=False)) for run in sweep.runs]
+def select(sweep: Sweep, only: list[str]) -> list[Run]:
+    """The runs matching every KEY=VALUE of `only` (env, method, score or name); SflError when none does."""
+    chosen = sweep.runs
+    for pair in only:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in SELECT_KEYS:
+            raise SflError(f"--only expects KEY=VALUE with KEY one of {', '.join(SELECT_KEYS)}, got {pair!r}")
+        chosen = [run for run in chosen if str(getattr(run, key)) == value]
+    if not chosen:
+        raise SflError(f"no run of {sweep.spec_path} matches --only {' '.join(only)}")
+    return chosen
+
+
+def plan(sweep: Sweep, chosen: list[Run] | None = None) -> list[tuple[Run, tuple[list[str], str] | None]]:
+    """[(run, its next `sfl train` arguments and why, or None when done)] of `chosen` (default all), writing
+    nothing."""
+    return [(run, next_step(run, sweep.out, act=False)) for run in (sweep.runs if chosen is None else chosen)]
 
 
 @contextlib.contextmanager
@@ -636,12 +659,12 @@ def status(out) -> list[dict]:
     """A row per run of the experiment: name, state, updates, total_env_steps, wall_seconds, stopped_by,
     snapshots and the last SLURM job id."""
     out = Path(out)
-    names = stored_runs(out)
+    stored = stored_runs(out)
     jobs = {}
     if (out / "jobs.json").exists():
         jobs = {job["name"]: job["job_id"] for job in runs.read_json(out / "jobs.json")}
     rows = []
-    for name in names:
+    for name in stored:
         directory = run_dir(out, name)
         data = runs.read_json(directory / runs.STATUS) if (directory / runs.STATUS).exists() else {}
         state = data.get("state") or ("started" if directory.exists() else "not started")
@@ -649,6 +672,7 @@ def status(out) -> list[dict]:
                      "updates_total": data.get("updates_total"), "total_env_steps": data.get("total_env_steps"),
                      "wall_seconds": data.get("wall_seconds"), "stopped_by": stopped_by(data),
                      "snapshots": [kind for kind in BUDGET_KINDS if snapshot_path(out, kind, name).exists()],
+                     "env": stored[name]["env"], "method": stored[name]["method"],
                      "job_id": jobs.get(name), "log": str(log_path(out, name))})
     return rows
 

@@ -8,11 +8,13 @@
 # Every method trains to two budgets, each with 3 seeds in one compiled program: the same --step-budget of
 # total_env_steps (training, scoring and evaluation env steps: the ledger) and the same --time-budget of
 # wall time without compilation. One run serves both: it trains until the first budget it reaches, a copy
-# of it is the checkpoint for that budget's table, and it resumes to the other budget.
+# of it is the checkpoint for that budget's table, and it resumes to the other budget. The runs are the
+# sweep spec experiments/laptop/sweep.toml (--quick: sweep-quick.toml), trained by `sfl sweep`; the same
+# spec runs on a SLURM cluster with --executor slurm (docs/sweeps.md).
 # Options: --quick, --no-minigrid, --out DIR (runs and results; default experiments/laptop/out, or
 # experiments/laptop/out-quick), --plots DIR (figures and their data; default plots/, or OUT/plots with
 # --quick). Each step is skipped when its output exists, so a killed pipeline continues where it stopped
-# (a killed training run resumes with --resume). Progress goes to stderr, results to OUT/results/*.json.
+# (a killed training run is resumed by `sfl sweep`). Progress goes to stderr, results to OUT/results/*.json.
 set -euo pipefail
 
 quick=0 minigrid=1 out="" plots=""
@@ -22,39 +24,27 @@ while [ $# -gt 0 ]; do
     --no-minigrid) minigrid=0 ;;
     --out) out="$2"; shift ;;
     --plots) plots="$2"; shift ;;
-    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
 done
 
+here=$(dirname "$0")
 if [ "$quick" = 1 ]; then
   out=${out:-experiments/laptop/out-quick}; plots=${plots:-$out/plots}; minigrid=0
-  jaxnav_methods=(sfl dr plr) jaxnav_crossover=() minigrid_methods=(sfl dr plr)
-  jaxnav_steps=1000000 jaxnav_time=20s
-  jaxnav_train=(--updates 200 --set probe.every=5 --set probe.levels=8 --set eval.every=5)
-  minigrid_steps=1000000 minigrid_time=20s
-  minigrid_train=(--updates 200 --set probe.every=5 --set probe.levels=8 --set eval.every=5)
+  spec="$here/sweep-quick.toml"
   eval_levels=40; eval_episodes=4
   analysis=(--per-bin 4 --collect-batch 40 --collect-steps 500 --max-batches 2 --copies 4 --steps 256)
 else
   out=${out:-experiments/laptop/out}; plots=${plots:-plots}
-  jaxnav_methods=(sfl dr plr accel perfect-regret)
-  jaxnav_crossover=("sfl-pvl sfl --score pvl" "plr-learnability plr --score learnability")
-  minigrid_methods=(sfl dr plr)
-  # --updates: the lr anneal's length, beyond what any budget reaches, so that the budgets stop every run.
-  # The probe (32 levels, and as many of the buffer, 10 episodes each) every 40 / 25 updates: a few probes
-  # in every run, at a tenth to a quarter of its total_env_steps.
-  jaxnav_steps=3000000 jaxnav_time=3m
-  jaxnav_train=(--updates 1000 --set probe.every=40 --set probe.levels=32)
-  minigrid_steps=2000000 minigrid_time=2m
-  minigrid_train=(--updates 1000 --set probe.every=25 --set probe.levels=32)
+  spec="$here/sweep.toml"  # the runs, their budgets and settings
   eval_levels=500; eval_episodes=10
   analysis=(--per-bin 50 --collect-batch 500 --collect-steps 2000 --max-batches 10 --copies 10 --steps 512)
 fi
 command -v sfl > /dev/null || { echo "run.sh: no sfl command on PATH; install sfl (README: Install) or activate its environment" >&2; exit 1; }
 python=$(command -v python3 || command -v python)
-mkdir -p "$out/runs" "$out/steps" "$out/time" "$out/levels" "$out/results"
+mkdir -p "$out/levels" "$out/results"
 # JAX's persistent compilation cache: a resumed run, and every run after the first of a kind, loads its
 # programs instead of compiling them again (compilation is outside the ledger's wall time either way).
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
@@ -62,58 +52,25 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COM
 
 say() { echo "[$(date +%H:%M:%S)] $*" >&2; }
 
-# budget_reached RUN: "steps" when the run's total_env_steps reached its step budget, else "time".
-budget_reached() {
-  "$python" -c 'import json, sys; status = json.load(open(sys.argv[1] + "/status.json")); budget = status["step_budget"]
-print("steps" if budget is not None and status["total_env_steps"] >= budget else "time")' "$1"
-}
 load() { echo "load average $(cut -d' ' -f1-3 /proc/loadavg)"; }
 
-# snapshot RUN TABLE: a copy of RUN (its checkpoint at the budget just reached) into OUT/TABLE/, atomically.
-snapshot() {
-  local run=$1 table=$2 name; name=$(basename "$1")
-  rm -rf "$out/$table/.$name.partial"
-  cp -r "$run" "$out/$table/.$name.partial"
-  mv "$out/$table/.$name.partial" "$out/$table/$name"
-  cp "$out/$table/$name/status.json" "$out/results/train-$table-$name.json"
-  say "$name: $table budget reached ($(load))"
+# train ENV: the spec's runs of ENV, by `sfl sweep` (one after another; a finished run is skipped, a killed
+# one resumed), each copied at each budget it reached into OUT/steps/NAME and OUT/time/NAME (the spec's
+# snapshots); then each copy's training status into OUT/results/train-TABLE-NAME.json.
+train() {
+  say "train $1: sfl sweep $spec --only env=$1 ($(load))"
+  sfl sweep "$spec" --out "$out" --only env="$1" > /dev/null
+  local table name
+  for table in steps time; do
+    for name in $(names "$1" "$table"); do cp "$out/$table/$name/status.json" "$out/results/train-$table-$name.json"; done
+  done
+  say "train $1: done ($(load))"
 }
 
-# train ENV NAME METHOD [ARGS...]: NAME trained to the first budget it reaches, copied into that budget's
-# table (OUT/steps or OUT/time), then resumed to the other budget. With STEPS_ONLY=1: the step budget only.
-train() {
-  local env=$1 name=$2 method=$3; shift 3
-  local run="$out/runs/$name" steps_only=${STEPS_ONLY:-0} step_budget time_budget train_args
-  if [ "$env" = jaxnav ]; then step_budget=$jaxnav_steps time_budget=$jaxnav_time train_args=("${jaxnav_train[@]}")
-  else step_budget=$minigrid_steps time_budget=$minigrid_time train_args=("${minigrid_train[@]}"); fi
-  [ "$steps_only" = 1 ] && time_budget=""
-  if [ -d "$out/steps/$name" ] && { [ -z "$time_budget" ] || [ -d "$out/time/$name" ]; }; then
-    say "train $name: done before"; return
-  fi
-  if [ ! -f "$run/status.json" ]; then
-    say "train $name: to the first of $step_budget total env steps and ${time_budget:-no} wall time"
-    sfl train --env "$env" --method "$method" --preset cpu --seeds 3 --out "$run" "${train_args[@]}" "$@" \
-      --step-budget "$step_budget" --time-budget "$time_budget" > /dev/null
-  elif grep -q '"state": "running"' "$run/status.json"; then
-    say "train $name: resuming a killed run"; sfl train --resume "$run" > /dev/null
-  fi
-  local reached
-  reached=$(budget_reached "$run")
-  if [ "$reached" = time ]; then
-    [ -d "$out/time/$name" ] || snapshot "$run" time
-    if [ ! -d "$out/steps/$name" ]; then
-      say "train $name: resume to the step budget ($(load))"
-      sfl train --resume "$run" --time-budget "" > /dev/null
-      snapshot "$run" steps
-    fi
-  else
-    [ -d "$out/steps/$name" ] || snapshot "$run" steps
-    if [ -n "$time_budget" ] && [ ! -d "$out/time/$name" ]; then
-      say "train $name: resume to the time budget ($(load))"
-      sfl train --resume "$run" --step-budget 0 > /dev/null
-      snapshot "$run" time
-    fi
-  fi
+# names ENV TABLE: the runs of ENV copied into OUT/TABLE (at that budget), in the spec's order.
+names() {
+  sfl sweep status "$out" --json | "$python" -c 'import json, sys
+print(" ".join(row["name"] for row in json.load(sys.stdin) if row["env"] == sys.argv[1] and sys.argv[2] in row["snapshots"]))' "$1" "$2"
 }
 
 # once FILE COMMAND...: run COMMAND with stdout into FILE unless FILE exists (written atomically).
@@ -164,28 +121,25 @@ score_analysis() {
 }
 
 say "JaxNav (single robot), cpu preset; results in $out, figures in $plots/laptop-jaxnav-{steps,time}"
-jaxnav_names=()
-for method in "${jaxnav_methods[@]}"; do train jaxnav "jaxnav-$method" "$method"; jaxnav_names+=("jaxnav-$method"); done
-crossover_names=()
-for spec in "${jaxnav_crossover[@]}"; do
-  read -r -a words <<< "$spec"
-  STEPS_ONLY=1 train jaxnav "jaxnav-${words[0]}" "${words[@]:1}"; crossover_names+=("jaxnav-${words[0]}")
-done
+train jaxnav
+read -r -a jaxnav_steps <<< "$(names jaxnav steps)"  # with the crossed-over scores' runs (step budget only)
+read -r -a jaxnav_time <<< "$(names jaxnav time)"
 # The paper's easy levels (fill ≤ 0.3, the cpu preset's training distribution), besides the shipped set.
 easy_levels="$out/levels/jaxnav-easy.parquet"
 [ -f "$easy_levels" ] || sfl sample-levels --env jaxnav --set fill=0.3 --solvable-only -n "$eval_levels" \
   --seed 1 -o "$easy_levels" --json > "$out/results/steps-jaxnav-easy-levels.json"
-evaluate steps jaxnav "$plots/laptop-jaxnav-steps" "${jaxnav_names[@]}" "${crossover_names[@]}"
+evaluate steps jaxnav "$plots/laptop-jaxnav-steps" "${jaxnav_steps[@]}"
 score_analysis jaxnav "$plots/laptop-jaxnav-steps"
 easy_levels=""
-evaluate time jaxnav "$plots/laptop-jaxnav-time" "${jaxnav_names[@]}"
+evaluate time jaxnav "$plots/laptop-jaxnav-time" "${jaxnav_time[@]}"
 
 if [ "$minigrid" = 1 ]; then
   say "Minigrid, cpu preset; figures in $plots/laptop-minigrid-{steps,time}"
-  minigrid_names=()
-  for method in "${minigrid_methods[@]}"; do train minigrid "minigrid-$method" "$method"; minigrid_names+=("minigrid-$method"); done
-  evaluate steps minigrid "$plots/laptop-minigrid-steps" "${minigrid_names[@]}"
+  train minigrid
+  read -r -a minigrid_steps <<< "$(names minigrid steps)"
+  read -r -a minigrid_time <<< "$(names minigrid time)"
+  evaluate steps minigrid "$plots/laptop-minigrid-steps" "${minigrid_steps[@]}"
   score_analysis minigrid "$plots/laptop-minigrid-steps"
-  evaluate time minigrid "$plots/laptop-minigrid-time" "${minigrid_names[@]}"
+  evaluate time minigrid "$plots/laptop-minigrid-time" "${minigrid_time[@]}"
 fi
 say "done: results in $out/results, figures in $plots"

@@ -27,6 +27,8 @@ def sweep(
                                              "the spec's, else one per core, at most as many as fit in memory)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="List every run and the `sfl train` command it needs next "
                                  "(start, resume, or none: done); start and write nothing."),
+    only: list[str] = typer.Option([], "--only", metavar="KEY=VALUE", help="Run only the runs matching KEY=VALUE "
+                                   "(env, method, score or name; repeatable: all must match); the rest wait."),
     wait: bool = typer.Option(False, "--wait", help="slurm: wait until every job has ended, then print the status "
                               "(default: print the job ids and return; watch with `sfl sweep status DIR`)."),
     as_json: bool = typer.Option(False, "--json", help="Print the status rows (with --dry-run: the runs and their "
@@ -48,7 +50,7 @@ def sweep(
         raise SflError(f"unexpected argument {directory}; `sfl sweep SPEC.toml` takes one spec (or: sfl sweep status DIR)")
     plan = sweeps.load(spec, out, executor, concurrent)
     sweeps.record(plan, write=False)
-    steps = sweeps.plan(plan)
+    steps = sweeps.plan(plan, sweeps.select(plan, only) if only else None)
     todo = [run for run, step in steps if step is not None]
     if dry_run:
         rows = [{"name": run.name, "next": None if step is None else step[1],
@@ -66,7 +68,7 @@ def sweep(
     with sweeps.lock(plan.out):
         sweeps.record(plan)
         say = lambda text: stderr.print(f"[{time.strftime('%H:%M:%S')}] {text}", highlight=False, markup=False)
-        done = len(plan.runs) - len(todo)
+        done = len(steps) - len(todo)
         if plan.executor == "slurm":
             if todo:
                 submitted = sweeps.submit_slurm(plan, todo)
