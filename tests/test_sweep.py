@@ -127,8 +127,9 @@ def test_a_changed_spec_is_refused_with_the_difference_and_new_runs_are_added(tm
 def test_snapshots_copy_the_run_at_each_budget(tmp_path, run_cli, fake_train):
     # the fake trains 100 env steps and 1 s per update: the step budget (300) stops it at 3, the time budget
     # (5 s) at 5, the updates (4) at 4 for the run whose time budget is removed by a cell
-    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr", "sfl"]
-updates = 10\nstep_budget = 300\ntime_budget = "5s"\n"""
+    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[[grid]]\nenvs = ["minigrid"]\nmethods = ["dr", "sfl"]
+updates = 10\nstep_budget = 300\ntime_budget = "5s"
+[[grid]]\nenvs = ["minigrid"]\nmethods = ["plr"]\nscore = "learnability"\nupdates = 10\nstep_budget = 300\n"""
     spec = write(tmp_path, text)
     assert run_cli("sweep", spec)[0] == 0
     exp = tmp_path / "exp"
@@ -138,8 +139,9 @@ updates = 10\nstep_budget = 300\ntime_budget = "5s"\n"""
     log = sweeps.log_path(exp, "minigrid-dr").read_text()
     assert f"# resume to the time budget: sfl train --resume {exp}/runs/minigrid-dr --step-budget 0" in log
     code, out, _ = run_cli("sweep", "status", exp, "--json")
-    assert [(row["stopped_by"], row["snapshots"]) for row in json.loads(out)] == [("time", ["steps", "time"])] * 2
-    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 2
+    assert [(row["stopped_by"], row["snapshots"]) for row in json.loads(out)] == [("time", ["steps", "time"])] * 2 + [
+        ("steps", ["steps"])]  # a run with a step budget only is copied at it
+    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 3
 
 
 @pytest.mark.parametrize("text, expected", [
