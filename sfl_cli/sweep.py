@@ -518,9 +518,11 @@ class RunJob:
                 handle.flush()
                 program = self.program or [sys.executable, "-m", "sfl_cli"]
                 # SLURM signals every process of the job at its time limit (submitit's USR2): only this
-                # process acts on it (`checkpoint`), so the child ignores it (and is sent SIGTERM instead)
+                # process acts on it (`checkpoint`), so the child ignores it (and is sent SIGTERM instead).
+                # (A job on SLURM runs in one thread; the local executor's threads start no preexec_fn.)
+                on_slurm = "SLURM_JOB_ID" in os.environ
                 self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
-                                               env=self.env, preexec_fn=_ignore_usr2)
+                                               env=self.env, preexec_fn=_ignore_usr2 if on_slurm else None)
                 code = self._child.wait()
                 self._child = None
             if code != 0:
