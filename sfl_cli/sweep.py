@@ -641,9 +641,26 @@ def slurm_executor(sweep: Sweep):
     return executor
 
 
+def queued(out: Path) -> dict[str, str]:
+    """{run name: job id} of the experiment's jobs still in SLURM's queue (pending, running or requeued)."""
+    path = Path(out) / "jobs.json"
+    jobs = {job["name"]: job["job_id"] for job in (runs.read_json(path) if path.exists() else [])}
+    if not jobs:
+        return {}
+    listed = subprocess.run(["squeue", "-h", "-r", "-o", "%i", "-j", ",".join(sorted(set(jobs.values())))],
+                            capture_output=True, text=True)
+    waiting = set(listed.stdout.split()) if listed.returncode == 0 else set()
+    return {name: job for name, job in jobs.items() if job in waiting}
+
+
 def submit_slurm(sweep: Sweep, todo: list[Run]) -> list[dict]:
-    """One SLURM job array of `todo`, one task per run; -> [{name, job_id}] (also in EXP/jobs.json)."""
+    """One SLURM job array of the runs of `todo` that have no job in the queue already, one task per run;
+    -> [{name, job_id}] (also in EXP/jobs.json)."""
     executor = slurm_executor(sweep)
+    waiting = queued(sweep.out)
+    todo = [run for run in todo if run.name not in waiting]
+    if not todo:
+        return []
     env = environment(sweep)
     with executor.batch():
         jobs = [executor.submit(RunJob(run, sweep.out, env)) for run in todo]
@@ -679,11 +696,7 @@ def status(out) -> list[dict]:
     return rows
 
 
-def wait_slurm(sweep: Sweep, submitted: list[dict], poll: float = 5.0) -> None:
-    """Until none of the submitted jobs is in SLURM's queue any more (a requeued job stays in it)."""
-    arrays = sorted({job["job_id"].split("_")[0] for job in submitted})
-    while arrays:
-        listed = subprocess.run(["squeue", "-h", "-o", "%i", "-j", ",".join(arrays)], capture_output=True, text=True)
-        if listed.returncode == 0 and not listed.stdout.strip():
-            return
+def wait_slurm(out: Path, poll: float = 5.0) -> None:
+    """Until none of the experiment's jobs is in SLURM's queue any more (a requeued job stays in it)."""
+    while queued(out):
         time.sleep(poll)

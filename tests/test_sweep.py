@@ -232,6 +232,7 @@ updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
     submitted = sweeps.submit_slurm(sweep, sweep.runs)
     assert [job["name"] for job in submitted] == ["minigrid-dr", "minigrid-sfl"]
     assert submitted[0]["job_id"].endswith("_0") and submitted[1]["job_id"].endswith("_1")  # one array
+    assert sweeps.submit_slurm(sweep, sweep.runs) == []  # runs with a job in the queue are not submitted again
     status = sweeps.run_dir(sweep.out, "minigrid-dr") / "status.json"
     deadline = time.monotonic() + 60
     while not (status.exists() and json.loads(status.read_text())["updates_done"] >= 1):

@@ -70,13 +70,13 @@ def sweep(
         say = lambda text: stderr.print(f"[{time.strftime('%H:%M:%S')}] {text}", highlight=False, markup=False)
         done = len(steps) - len(todo)
         if plan.executor == "slurm":
-            if todo:
-                submitted = sweeps.submit_slurm(plan, todo)
+            submitted = sweeps.submit_slurm(plan, todo) if todo else []
+            waiting = len(todo) - len(submitted)
+            if submitted:
                 say(f"{len(submitted)} runs submitted as SLURM job array {submitted[0]['job_id'].split('_')[0]} "
-                    f"({done} done before); watch with: sfl sweep status {plan.out}")
+                    f"({done} done before, {waiting} queued before); watch with: sfl sweep status {plan.out}")
             else:
-                submitted = []
-                say(f"all {done} runs are done")
+                say(f"nothing to submit: {done} runs done, {waiting} with a job in the queue")
             if not wait:
                 if as_json:
                     print_json({"out": str(plan.out), "jobs": submitted})
@@ -84,7 +84,7 @@ def sweep(
                     for job in submitted:
                         stdout.print(f"{job['name']}: job {job['job_id']}", highlight=False)
                 return
-            sweeps.wait_slurm(plan, submitted)
+            sweeps.wait_slurm(plan.out)
             failed = {}
         else:
             jobs = concurrent or plan.concurrent or sweeps.default_concurrency(todo)
