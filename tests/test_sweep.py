@@ -1,7 +1,7 @@
 """`sfl sweep`: a spec's grid expanded into named runs (hand-worked), run by the local executor (against a stand-in
 for `sfl train`, tests/fake_train.py: idempotent, resuming a killed run, snapshots at each budget), a changed spec
-refused, bad input refused before anything starts, and (slow tier) real runs on the local executor and on a
-one-node SLURM."""
+refused, bad input refused before anything starts, and (slow tier) a job array on a real one-node SLURM with a
+preempted run resumed. Real training through `sfl sweep` is the laptop pipeline's test (tests/test_plots_readme.py)."""
 
 import json
 import os
@@ -16,7 +16,6 @@ import pytest
 from sfl_cli import sweep as sweeps
 from sfl_cli.errors import SflError
 
-ROOT = Path(__file__).resolve().parents[1]
 FAKE = [sys.executable, str(Path(__file__).with_name("fake_train.py"))]
 
 GRID = """\
