@@ -34,7 +34,7 @@ from typing import Any, Callable
 from sfl_cli import runs
 from sfl_cli.errors import SflError
 
-SPEC = "sweep.json"
+SWEEP_FILE = "sweep.json"
 EXECUTORS = ("local", "slurm")
 SWEEP_KEYS = {"out": "the experiment directory", "executor": "local or slurm", "concurrent": "local runs at once",
               "snapshots": "copy each run at each budget it reaches", "compilation_cache": "JAX's cache directory"}
@@ -125,7 +125,7 @@ def spec_line(text: str, key: str, after: str | None = None) -> int | None:
 
 
 class _Where:
-    """Names the spec line of a problem: `SPEC:LINE: problem`."""
+    """Names the spec line of a problem: `FILE:LINE: problem`."""
 
     def __init__(self, path: Path, text: str):
         self.path, self.text = path, text
@@ -358,7 +358,7 @@ def log_path(out: Path, run: Run | str) -> Path:
 def record(sweep: Sweep, write: bool = True) -> list[Run]:
     """Checks the sweep against what its experiment directory was started with: runs it holds may not change
     (SflError, with the difference), new runs may be added. Writes EXP/sweep.json (all runs) when `write`."""
-    path = sweep.out / SPEC
+    path = sweep.out / SWEEP_FILE
     stored = runs.read_json(path)["runs"] if path.exists() else {}
     for run in sweep.runs:
         if run.name in stored and stored[run.name] != run.record():
@@ -376,9 +376,9 @@ def record(sweep: Sweep, write: bool = True) -> list[Run]:
 
 def stored_runs(out) -> dict[str, dict]:
     """{name: run record} of the experiment directory, in the order they were added."""
-    path = Path(out) / SPEC
+    path = Path(out) / SWEEP_FILE
     if not path.exists():
-        raise SflError(f"{out} is not a sweep's experiment directory (no {SPEC}); start one with `sfl sweep SPEC.toml`")
+        raise SflError(f"{out} is not a sweep's experiment directory (no {SWEEP_FILE}); start one with `sfl sweep SWEEP.toml`")
     return runs.read_json(path)["runs"]
 
 

@@ -14,7 +14,7 @@ from sfl_cli.errors import SflError
 
 @app.command()
 def sweep(
-    spec: str = typer.Argument(..., metavar="SPEC.toml | status",
+    spec: str = typer.Argument(..., metavar="SWEEP.toml | status",
                                help="The sweep spec (TOML: [sweep], [grid], [slurm]; docs/sweeps.md), or `status` "
                                     "followed by an experiment directory."),
     directory: Optional[Path] = typer.Argument(None, metavar="[DIR]", help="With `status`: the experiment directory."),
@@ -47,7 +47,7 @@ def sweep(
         show_status(sweeps.status(directory), as_json)
         return
     if directory is not None:
-        raise SflError(f"unexpected argument {directory}; `sfl sweep SPEC.toml` takes one spec (or: sfl sweep status DIR)")
+        raise SflError(f"unexpected argument {directory}; `sfl sweep SWEEP.toml` takes one spec (or: sfl sweep status DIR)")
     plan = sweeps.load(spec, out, executor, concurrent)
     sweeps.record(plan, write=False)
     steps = sweeps.plan(plan, sweeps.select(plan, only) if only else None)
