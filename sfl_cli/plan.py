@@ -55,16 +55,16 @@ def resume_config(run_dir, updates: int | None = None, time_budget: str | None =
                   step_budget: int | None = None) -> dict:
     """The config `--resume` continues `run_dir` with: its own, with a new total of updates (extending the
     run, the lr anneal re-planned from the update it resumes at: `schedule_plans`) or budgets (a time budget
-    of '' or a step budget of 0 removes it), and this resume appended to its `history`. Writes nothing."""
+    of '' or a step budget of 0 removes it), and this resume appended to its `history` (with this session's versions and device:
+    `provenance.environment`). Writes nothing."""
     import datetime
 
-    from sfl_cli import config as configuration, runs
+    from sfl_cli import config as configuration, provenance, runs
     from sfl_cli.errors import SflError
 
     run_dir = Path(run_dir)
     stored = runs.read_config(run_dir)
-    versions = stored.pop("versions", None)
-    config = configuration.fill_defaults(stored)
+    config = configuration.fill_defaults(runs.without_environment(stored))
     status_path = run_dir / runs.STATUS
     done = runs.read_json(status_path).get("updates_done", 0) if status_path.exists() else 0
     before = config["ppo"]["updates"]
@@ -83,9 +83,8 @@ def resume_config(run_dir, updates: int | None = None, time_budget: str | None =
                                                ("step_budget", step_budget)) if value is not None}
     config["history"].append({"from_update": done, "updates_before": before, "updates_total": config["ppo"]["updates"],
                               "options": options, "time": datetime.datetime.now(datetime.timezone.utc).isoformat(
-                                  timespec="seconds")})
-    if versions is not None:
-        config["versions"] = versions
+                                  timespec="seconds"), **provenance.environment()})
+    config.update({key: stored[key] for key in runs.ENVIRONMENT if key in stored})  # the run's first session's
     return config
 
 

@@ -1,6 +1,7 @@
 """The one run-directory format, written by `sfl train` and read by every evaluation command.
 
-    config.json          resolved config, env, method, seeds, package versions
+    config.json          resolved config, env, method, seeds; `versions` and `device`: the packages and the
+                         device it was started with (`provenance`; each --resume's `history` entry has its own)
     status.json          updates done of total, elapsed seconds, finished or stopped
     params/seed-S.msgpack  network parameters of seed S (flax msgpack; no pickle)
     metrics.parquet      one row per update and seed
@@ -13,7 +14,6 @@ checkpoint in place.
 
 from __future__ import annotations
 
-import importlib.metadata
 import json
 from pathlib import Path
 
@@ -22,21 +22,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from flax import serialization
 
-from sfl_cli import __version__, atomic
+from sfl_cli import atomic, provenance
 from sfl_cli.errors import SflError
 
 CONFIG, STATUS, METRICS, BUFFER, CHECKPOINT = "config.json", "status.json", "metrics.parquet", "buffer.parquet", "checkpoint.msgpack"
-PACKAGES = ("jax", "jaxlib", "flax", "optax", "numpy", "pyarrow")
+ENVIRONMENT = ("versions", "device")  # what config.json records of the session, not of the run's configuration
 
 
-def package_versions() -> dict[str, str]:
-    versions = {"sfl": __version__}
-    for name in PACKAGES:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            pass
-    return versions
+def without_environment(config: dict) -> dict:
+    """The run's configuration: its config.json without the recorded versions and device."""
+    return {key: value for key, value in config.items() if key not in ENVIRONMENT}
 
 
 def write_json(path: Path, data) -> None:
@@ -63,7 +58,7 @@ def create(run_dir, config: dict) -> Path:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise SflError(f"cannot create run directory {run_dir}: {error.strerror}")
-    write_json(run_dir / CONFIG, {**config, "versions": package_versions()})
+    write_json(run_dir / CONFIG, {**without_environment(config), **provenance.environment()})
     return run_dir
 
 
@@ -128,12 +123,34 @@ def read_metrics(run_dir) -> list[dict]:
     return pq.read_table(path).to_pylist() if path.exists() else []
 
 
+def sessions(config: dict) -> list[dict]:
+    """The environment of each training session that recorded one: [{from_update, versions, device}], the
+    first session (from update 0, config.json's own `versions` and `device`) and every `--resume` since."""
+    found = [{"from_update": 0, **{key: config[key] for key in ENVIRONMENT if key in config}}]
+    found += [{"from_update": entry["from_update"], **{key: entry[key] for key in ENVIRONMENT if key in entry}}
+              for entry in config.get("history", []) if any(key in entry for key in ENVIRONMENT)]
+    return [session for session in found if len(session) > 1]
+
+
+def version_warning(run_dirs, labels: list[str] | None = None) -> str | None:
+    """One warning line naming the runs (labelled by `labels`, default their paths) that were started with
+    other versions of sfl, jax, jaxlib, flax or optax than the installed ones, or None: what `sfl train
+    --resume` and the evaluation commands print (`provenance.mismatch_line`)."""
+    labels = labels or [str(run_dir) for run_dir in run_dirs]
+    return provenance.mismatch_line([(label, read_config(run_dir).get("versions"))
+                                     for label, run_dir in zip(labels, run_dirs)])
+
+
 def summarize(run_dir) -> dict:
-    """What `sfl info RUN_DIR` prints."""
+    """What `sfl info RUN_DIR` prints: the run, its status, `versions` and `device` (those it was started
+    with), `sessions` (`sessions`), `version_warning` (`version_warning`, or None), its last update's
+    metrics and its files."""
     config = read_config(run_dir)
     status = read_json(Path(run_dir) / STATUS) if (Path(run_dir) / STATUS).exists() else {}
     summary = {"path": str(run_dir), "env": config["env"]["name"], "method": config["method"],
-               "preset": config["preset"], "seeds": config["seeds"], "status": status}
+               "preset": config["preset"], "seeds": config["seeds"], "status": status,
+               "versions": config.get("versions"), "device": config.get("device"), "sessions": sessions(config),
+               "version_warning": version_warning([run_dir])}
     metrics_path = Path(run_dir) / METRICS
     if metrics_path.exists():
         table = pq.read_table(metrics_path)

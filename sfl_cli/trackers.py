@@ -157,8 +157,7 @@ def export(run_dir, tracking: dict, root=None) -> dict:
     a summary of what was logged. Refuses a TensorBoard directory that already holds event files."""
     from sfl_cli import runs
 
-    config = runs.read_config(run_dir)
-    config.pop("versions", None)
+    config = runs.without_environment(runs.read_config(run_dir))
     rows = runs.read_metrics(run_dir)
     if not rows:
         raise SflError(f"{run_dir} has no {runs.METRICS} yet: train it first (sfl train --resume {run_dir})")

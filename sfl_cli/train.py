@@ -563,8 +563,7 @@ def load_run(run_dir, seeds: list[int] | None = None) -> TrainedRun:
     from sfl_cli import runs
     from sfl_cli.errors import SflError
 
-    config = runs.read_config(run_dir)
-    config.pop("versions", None)
+    config = runs.without_environment(runs.read_config(run_dir))
     trainer = trainer_for(config)
     all_seeds = [config["seed"] + i for i in range(config["seeds"])]
     for seed in seeds or []:

@@ -145,7 +145,8 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
                              "--out", tmp_path / "out")
     assert code == 0, err
     report = json.loads(out)
-    assert set(report) == {"levels", "num_levels", "episodes", "runs"} and report["episodes"] == 10
+    assert set(report) == {"levels", "num_levels", "episodes", "runs", "warnings"} and report["episodes"] == 10
+    assert report["warnings"] == [line for line in err.splitlines() if line.startswith("warning")]
     assert report["num_levels"] == 16
     alphas = ["0.01", "0.1", "1", "2", "5", "10", "20", "50", "100"]  # Minigrid's default list
     for row, seeds in zip(report["runs"], ([0, 1], [0])):

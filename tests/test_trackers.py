@@ -93,7 +93,7 @@ def of_type(records, kind):
 def test_tensorboard_holds_every_row_of_each_seed(logged):
     run_dir = logged["run"]
     assert sorted(path.name for path in (run_dir / "tensorboard").iterdir()) == ["seed-0", "seed-1"]
-    config = {key: value for key, value in runs.read_config(run_dir).items() if key != "versions"}
+    config = runs.without_environment(runs.read_config(run_dir))
     for seed in (0, 1):
         log_dir = run_dir / "tensorboard" / f"seed-{seed}"
         assert len(list(log_dir.glob("events.out.tfevents.*"))) == 2  # one event file per session

@@ -146,24 +146,47 @@ def print_summary(summary: dict, title: str) -> None:
     stdout.print(table)
 
 
+def _versions(versions: dict) -> str:
+    return ", ".join(f"{name} {version}" for name, version in versions.items())
+
+
 def print_run(summary: dict) -> None:
+    from sfl_cli import provenance
+
     table = Table(title=f"run {summary['path']}", show_header=False)
     table.add_column("")
     table.add_column("value", justify="right")
     for key in ("env", "method", "preset", "seeds"):
         table.add_row(key, str(summary[key]))
+    sessions = summary.get("sessions", [])
+    first = sessions[0] if sessions and sessions[0]["from_update"] == 0 else {}
+    if "versions" in first:
+        table.add_row("versions", _versions(first["versions"]))
+    if "device" in first:
+        table.add_row("device", provenance.describe(first["device"]))
+    for session in sessions[1:] if first else sessions:  # a resume under another device or other versions
+        changed = {name: version for name, version in session.get("versions", {}).items()
+                   if first.get("versions", {}).get(name) != version}
+        device = session.get("device")
+        parts = ([f"on {provenance.describe(device)}"] if device and device != first.get("device") else []) + (
+            [f"with {_versions(changed)}"] if changed else [])
+        if parts:
+            table.add_row(f"resumed at update {session['from_update']}", " ".join(parts))
+    devices = list(dict.fromkeys(provenance.describe(session["device"]) for session in sessions if "device" in session))
+    measured_on = f" on {' then '.join(devices)}" if devices else ""  # where the timings were measured
     status = summary["status"]
     if status:
         table.add_row("updates", f"{status['updates_done']} / {status['updates_total']} ({status['state']})")
         if "wall_seconds" in status:  # the compute ledger (runs written before it have elapsed_seconds only)
-            table.add_row("training wall time (no compilation)", f"{status['wall_seconds']:.0f} s")
+            table.add_row("training wall time (no compilation)", f"{status['wall_seconds']:.0f} s{measured_on}")
             table.add_row("compilation", f"{status['compile_seconds']:.0f} s")
             for key in ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps"):
                 table.add_row(key, f"{status[key]:,}")
         else:
-            table.add_row("elapsed", f"{status.get('elapsed_seconds', 0):.0f} s")
+            table.add_row("elapsed", f"{status.get('elapsed_seconds', 0):.0f} s{measured_on}")
     for key, value in summary.get("last_update", {}).items():
         if key in ("mean_return", "success_rate", "test_success", "env_steps", "steps_per_second", "entropy",
                    "levels_learnability_mean", "buffer_score_mean"):
-            table.add_row(f"last {key} (mean over seeds)", f"{value:,.4g}")
+            table.add_row(f"last {key} (mean over seeds)",
+                          f"{value:,.4g}" + (measured_on if key == "steps_per_second" else ""))
     stdout.print(table)

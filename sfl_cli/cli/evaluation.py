@@ -86,13 +86,27 @@ def _warn(text: str) -> None:
     stderr.print(text, highlight=False, markup=False, soft_wrap=True)
 
 
-def _load(run_dirs):
-    """The runs, with a warning on stderr for each one not finished and for unmatched compute."""
+def _warner(warned: list):
+    """`_warn` that also keeps each line in `warned` (the `warnings` of --json)."""
+    def warn(text: str) -> None:
+        warned.append(text)
+        _warn(text)
+
+    return warn
+
+
+def _load(run_dirs, warn):
+    """The runs, with a warning for each one not finished, for unmatched compute, and one line for the runs
+    started with other versions of sfl, jax, jaxlib, flax or optax than those installed."""
+    from sfl_cli import runs as run_files
     from sfl_cli.evaluate import inputs
 
-    runs = inputs.load_runs(run_dirs, _warn)
+    runs = inputs.load_runs(run_dirs, warn)
     for line in inputs.status_warnings(runs):
-        _warn(line)
+        warn(line)
+    mismatch = run_files.version_warning([run.trained.path for run in runs], [run.label for run in runs])
+    if mismatch is not None:
+        warn(mismatch)
     return runs
 
 
@@ -144,7 +158,8 @@ def cvar(
                                  "state, total_env_steps, wall_seconds, mean_success, cvar: {α: {mean, se, "
                                  "per_seed}}}]}; se is null for one seed. --ci adds ci, ci_level, bootstrap_samples "
                                  "to each {mean, se, per_seed} and ci_over per run; --compare adds reference and "
-                                 "differences: [{run, reference, mean_success, cvar: {α: {value, ci...}}}]."),
+                                 "differences: [{run, reference, mean_success, cvar: {α: {value, ci...}}}]. warnings: the lines "
+                                 "warned on stderr (unfinished runs, unmatched compute, other package versions)."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw CVaR against α (log x, mean ± SE over seeds or "
                                         "the --ci interval, one line per run) and mean success per run into this "
                                         "image file."),
@@ -173,15 +188,16 @@ def cvar(
     reference = None if compare is None else inputs.run_index(run_dirs, compare)
     if reference is not None and len(run_dirs) < 2:
         raise SflError(f"--compare {compare} needs at least one other run to compare with")
-    runs = _load(run_dirs)
-    level_set = inputs.load_levels(levels, runs, _warn, num_levels)
+    warned = []
+    runs = _load(run_dirs, _warner(warned))
+    level_set = inputs.load_levels(levels, runs, _warner(warned), num_levels)
     chosen = risk.validate_alphas(alphas or risk.default_alphas(runs[0].env_name))
     stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {episodes} episodes "
                  f"per level; compiling ...", highlight=False, soft_wrap=True)
     with progress_bar() as progress:
         report, tables = risk.evaluate(runs, level_set, chosen, episodes, _evaluation_progress(progress), bootstrap,
                                        reference)
-    report = _json_safe(report)
+    report = {**_json_safe(report), "warnings": warned}
     _draw_evaluation("cvar_figure", report, plot)
     if out is not None:
         try:
@@ -276,7 +292,7 @@ def dominate(
                                  "runs: [{run, method, seeds, updates_done, updates_total, state, total_env_steps, "
                                  "wall_seconds}], comparisons: [{run, better, equal, worse, probability_of_improvement: "
                                  "{value, ci}, counts}]}; counts[i][j] = levels with RUN_A's success in bin i and the "
-                                 "other run's in bin j; ci is null without --ci."),
+                                 "other run's in bin j; ci is null without --ci; warnings: the lines warned on stderr."),
 ):
     """Domination heatmaps (paper §6): per-level pass-A success averaged over seeds, RUN_A against each other
     run, the fractions of levels where RUN_A is better, equal or worse, and the probability of improvement
@@ -291,12 +307,14 @@ def dominate(
         raise SflError(f"--episodes must be at least 1, got {episodes}")
     bootstrap = _bootstrap(ci, bootstrap_samples, bootstrap_seed, ci_method, stratified=True)
     _check_outputs(plot)
-    runs = _load(run_dirs)
-    level_set = inputs.load_levels(levels, runs, _warn, num_levels)
+    warned = []
+    runs = _load(run_dirs, _warner(warned))
+    level_set = inputs.load_levels(levels, runs, _warner(warned), num_levels)
     stderr.print(f"comparing {len(runs)} runs on {len(level_set):,} levels of {level_set.path}; compiling ...",
                  highlight=False, soft_wrap=True)
     with progress_bar() as progress:
         report = _json_safe(domination.compare(runs, level_set, episodes, _evaluation_progress(progress), bootstrap))
+    report["warnings"] = warned
     _draw_evaluation("domination_figure", report, plot)
     if as_json:
         print_json(report)
@@ -343,7 +361,7 @@ def evaluate_test_set(
                                  "[{run, env, method, seeds, updates_done, updates_total, state, total_env_steps, "
                                  "wall_seconds, mean_success, levels: [{name, success, mean_return}]}]}, each "
                                  "statistic {mean, se, per_seed} over seeds (se null for one seed); --ci adds ci, "
-                                 "ci_level, bootstrap_samples."),
+                                 "ci_level, bootstrap_samples; warnings: the lines warned on stderr."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw success and mean return per level (one bar per "
                                         "run, error bars ± SE or the --ci interval) into this image file."),
 ):
@@ -355,10 +373,12 @@ def evaluate_test_set(
         raise SflError(f"--episodes must be at least 1, got {episodes}")
     bootstrap = _bootstrap(ci, bootstrap_samples, bootstrap_seed, ci_method, stratified=False)
     _check_outputs(plot)
-    runs = _load(run_dirs)
+    warned = []
+    runs = _load(run_dirs, _warner(warned))
     name, levels = testsets.load(inputs.common_env(runs), test_set)
     with progress_bar() as progress:
         report = _json_safe(testsets.evaluate(runs, name, levels, episodes, _evaluation_progress(progress), bootstrap))
+    report["warnings"] = warned
     _draw_evaluation("hand_designed_figure", report, plot)
     if as_json:
         print_json(report)

@@ -68,11 +68,15 @@ def info(
                                         "words: xland's goal, rules and objects."),
     as_json: bool = typer.Option(False, "--json", help="Print as JSON on stdout."),
 ):
-    """Show what a level set holds (env, params, generator, count, metrics) or summarise a run."""
+    """Show what a level set holds (env, params, generator, count, metrics) or summarise a run (with the
+    versions of sfl, jax, jaxlib, flax, optax, numpy and pyarrow and the device it trained on; a warning
+    on stderr when the installed versions differ)."""
     if path.is_dir():
         from sfl_cli import runs
 
         summary = runs.summarize(path)
+        if summary["version_warning"]:
+            stderr.print(summary["version_warning"], highlight=False, markup=False, soft_wrap=True)
         print_json(summary) if as_json else print_run(summary)
         return
     from sfl_cli import levelsets

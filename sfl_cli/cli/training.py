@@ -64,7 +64,9 @@ def train(
                                  "scoring and at most eval, averaged over their periods) and an estimate of the "
                                  "device memory the run needs (from shapes alone); write and compile nothing."),
     as_json: bool = typer.Option(False, "--json", help="Print the final status as JSON on stdout (with --dry-run: "
-                                 "{config, cost_per_update, device_memory} (bytes))."),
+                                 "{config, cost_per_update, device_memory} (bytes)), with `warnings`: the lines "
+                                 "warned on stderr (with --resume: the run was started with other versions of "
+                                 "sfl, jax, jaxlib, flax or optax than those installed)."),
     log: List[str] = typer.Option([], "--log", metavar="TRACKER", help="Log every metrics row to a tracker, " +
                                   TRACKERS_HELP + " Recorded in the run's config: --resume logs on to the same "
                                   "trackers (and refuses --log; replay a run into another tracker with `sfl export`)."),
@@ -82,6 +84,7 @@ def train(
     from sfl_cli import distributed, memory, plan, runs, trackers
     from sfl_cli import train as training
 
+    warnings = []  # the lines warned on stderr, for --json
     lowest = 0 if resume is not None else 1  # resuming, 0 removes the budget
     if step_budget is not None and not (step_budget >= lowest and float(step_budget).is_integer()):
         raise SflError(f"--step-budget must be a positive whole number of env steps, got {step_budget:g}"
@@ -106,6 +109,10 @@ def train(
         config = plan.resume_config(resume, updates, time_budget, step_budget)
         trackers.require(config.get("trackers", {}).get("backends", []))
         run_dir = resume
+        mismatch = runs.version_warning([resume])
+        if mismatch is not None:
+            stderr.print(mismatch, highlight=False, markup=False, soft_wrap=True)
+            warnings.append(mismatch)
     else:
         if env is None:
             raise SflError("give --env (minigrid, jaxnav, jaxnav-multi or xland), or --resume RUN_DIR")
@@ -129,10 +136,11 @@ def train(
         run_dir = out or Path("runs") / f"{env}-{method}-{time.strftime('%Y%m%d-%H%M%S')}"
     if dry_run:
         cost = plan.cost_per_update(config)
-        shown = {key: value for key, value in config.items() if key != "versions"}
+        shown = runs.without_environment(config)
         device_memory = memory.estimate(shown)
         if as_json:
-            print_json({"run": str(run_dir), "config": shown, "cost_per_update": cost, "device_memory": device_memory})
+            print_json({"run": str(run_dir), "config": shown, "cost_per_update": cost, "device_memory": device_memory,
+                        "warnings": warnings})
         else:
             print_dry_run(str(run_dir), shown, cost, device_memory)
         return
@@ -140,7 +148,7 @@ def train(
         runs.write_json(run_dir / runs.CONFIG, config)
     elif resume is None and distributed.is_writer():
         runs.create(run_dir, config)
-    config.pop("versions", None)
+    config = runs.without_environment(config)
     backends = config.get("trackers", {}).get("backends")
     logging = f", logging to {' and '.join(backends)}" if backends else ""
     stderr.print(f"training {config['env']['name']} with {config['method']} ({config['preset']} preset, "
@@ -160,7 +168,7 @@ def train(
     if not distributed.is_writer():
         return
     if as_json:
-        print_json({"run": str(run_dir), **status})
+        print_json({"run": str(run_dir), **status, "warnings": warnings})
     else:
         print_run(runs.summarize(run_dir))
 
