@@ -13,6 +13,11 @@
 # experiments/laptop/out-quick), --plots DIR (figures and their data; default plots/, or OUT/plots with
 # --quick). Each step is skipped when its output exists, so a killed pipeline continues where it stopped
 # (a killed training run resumes with --resume). Progress goes to stderr, results to OUT/results/*.json.
+#
+# Environment: the numbers in plots/ were measured under the versions requirements/lock-test.txt pins (jax and
+# jaxlib 0.10.2, flax 0.12.8, optax 0.2.9, numpy 2.4.6, pyarrow 26.0.1, as each run's config.json records; the
+# lock, sha256 LOCKHASH, was written afterwards from that same environment). Install
+# it with the README's command first: this script warns when the installed versions are not the lock's.
 set -euo pipefail
 
 quick=0 minigrid=1 out="" plots=""
@@ -22,7 +27,7 @@ while [ $# -gt 0 ]; do
     --no-minigrid) minigrid=0 ;;
     --out) out="$2"; shift ;;
     --plots) plots="$2"; shift ;;
-    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -54,6 +59,22 @@ else
 fi
 command -v sfl > /dev/null || { echo "run.sh: no sfl command on PATH; install sfl (README: Install) or activate its environment" >&2; exit 1; }
 python=$(command -v python3 || command -v python)
+"$python" - "$(dirname "$0")/../../requirements/lock-test.txt" <<'EOF' >&2
+import importlib.metadata, re, sys
+lock = open(sys.argv[1]).read()
+differ = []
+for name in ("jax", "jaxlib", "flax", "optax", "numpy", "pyarrow"):
+    locked = re.search(rf"^{name}==([^ ;]+)", lock, re.M)[1]
+    try:
+        installed = importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        installed = "none"
+    if installed != locked:
+        differ.append(f"{name} {installed} (locked {locked})")
+if differ:
+    print(f"run.sh: warning: installed {', '.join(differ)}: the published numbers were measured under "
+          f"requirements/lock-test.txt (README: Install)")
+EOF
 mkdir -p "$out/runs" "$out/steps" "$out/time" "$out/levels" "$out/results"
 # JAX's persistent compilation cache: a resumed run, and every run after the first of a kind, loads its
 # programs instead of compiling them again (compilation is outside the ledger's wall time either way).
