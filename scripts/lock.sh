@@ -11,17 +11,10 @@
 # tensorboard trackers), for every platform, resolved for Python 3.11 upwards with the fewest versions (one
 # version of each package for every Python). requirements/lock-cuda.txt: the same plus the `cuda` extra,
 # constrained to lock-test.txt's versions (a GPU install differs from the CPU one by the CUDA pieces only).
-# Uses uv (UV_VERSION below); without `uv` on PATH it installs that version into a venv of its own under
-# ${XDG_CACHE_HOME:-~/.cache}/sfl-lock.
+# Uses uv through scripts/uv.sh (the `uv` on PATH, or the version pinned there).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-UV_VERSION=0.13.8
-uv=$(command -v uv || true)
-if [ -z "$uv" ]; then
-  tool="${XDG_CACHE_HOME:-$HOME/.cache}/sfl-lock/uv-$UV_VERSION"
-  [ -x "$tool/bin/uv" ] || { python3 -m venv "$tool" && "$tool/bin/pip" install --quiet "uv==$UV_VERSION"; }
-  uv="$tool/bin/uv"
-fi
+uv=scripts/uv.sh
 common=(--generate-hashes --universal --fork-strategy fewest --python-version 3.11 --quiet
         --custom-compile-command "scripts/lock.sh")
 "$uv" pip compile pyproject.toml --extra test "${common[@]}" -o requirements/lock-test.txt "$@"

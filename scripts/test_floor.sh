@@ -10,13 +10,7 @@ cd "$(dirname "$0")/.."
 venv=${1:-/tmp/sfl-floor}; shift || true
 tests=(tests/test_statistics.py tests/test_levelsets.py tests/test_minigrid_levels.py tests/test_minigrid_jaxued.py
        tests/test_train.py tests/test_evaluate.py)
-UV_VERSION=0.13.8
-uv=$(command -v uv || true)
-if [ -z "$uv" ]; then  # as scripts/lock.sh finds it
-  tool="${XDG_CACHE_HOME:-$HOME/.cache}/sfl-lock/uv-$UV_VERSION"
-  [ -x "$tool/bin/uv" ] || { python3 -m venv "$tool" && "$tool/bin/pip" install --quiet "uv==$UV_VERSION"; }
-  uv="$tool/bin/uv"
-fi
+uv=scripts/uv.sh
 rm -rf "$venv"
 python3 -m venv "$venv"
 "$uv" pip compile pyproject.toml --extra test --resolution lowest-direct --python "$venv/bin/python" --quiet \
