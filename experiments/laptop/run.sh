@@ -16,8 +16,9 @@
 #
 # Environment: the numbers in plots/ were measured under the versions requirements/lock-test.txt pins (jax and
 # jaxlib 0.10.2, flax 0.12.8, optax 0.2.9, numpy 2.4.6, pyarrow 26.0.1, as each run's config.json records; the
-# lock, sha256 LOCKHASH, was written afterwards from that same environment). Install
-# it with the README's command first: this script warns when the installed versions are not the lock's.
+# lock, sha256 f05f22440704e616d9a48decde784731c4d5b215ccb6f89f2d934f6057e36f03, was written afterwards
+# from that same environment). Install it with the README's command first: this script warns when the
+# installed versions are not the lock's.
 set -euo pipefail
 
 quick=0 minigrid=1 out="" plots=""
@@ -27,7 +28,7 @@ while [ $# -gt 0 ]; do
     --no-minigrid) minigrid=0 ;;
     --out) out="$2"; shift ;;
     --plots) plots="$2"; shift ;;
-    -h|--help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
