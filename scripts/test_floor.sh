@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=${1:-/tmp/sfl-floor}; shift || true
 tests=(tests/test_statistics.py tests/test_levelsets.py tests/test_minigrid_levels.py tests/test_minigrid_jaxued.py
-       tests/test_train.py tests/test_evaluate.py)
+       tests/test_train.py tests/test_evaluate.py tests/test_trackers.py)
 uv=scripts/uv.sh
 rm -rf "$venv"
 python3 -m venv "$venv"
