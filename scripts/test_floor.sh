@@ -2,7 +2,7 @@
 # Test the lower bounds of pyproject.toml: install the lowest version of every direct dependency that it
 # allows (with the `test` extra; what they need at its newest), into a fresh venv, and run a CI-sized part
 # of the suite there (docs/install.md says how long it takes). Not part of .ci/run: it downloads a second
-# environment (~700 MB).
+# environment (about 1.6 GB installed).
 #
 #   scripts/test_floor.sh [VENV] [PYTEST ARGS...]   # VENV: default /tmp/sfl-floor (replaced)
 set -euo pipefail
