@@ -8,9 +8,9 @@ from typing import List, Optional
 
 import typer
 
-from sfl_cli.cli.common import (app, bootstrap_seed_option, print_json, progress_bar, samples_option, stderr)
+from sfl_cli.cli.common import app, bootstrap_seed_option, print_json, progress_bar, samples_option, stderr, stdout
 from sfl_cli.cli.evaluation import (EPISODES_HELP, LEVELS_HELP, NUM_LEVELS_HELP, RUNS_HELP, _bootstrap,
-                                    _evaluation_progress)
+                                    _evaluation_progress, _interval, _mean_se)
 
 
 @app.command()
@@ -67,5 +67,28 @@ def report(
         stderr.print(f"warning: {line}", highlight=False, markup=False, soft_wrap=True)
     if as_json:
         print_json(data)
+    else:
+        print_report(data)
     stderr.print(f"wrote {written['path']} ({written['bytes'] / 1024:,.0f} kB, {written['figures']} figures)",
                  highlight=False)
+
+
+def print_report(data: dict) -> None:
+    """The page's summary on the terminal: per run its stop, compute, mean success and the difference
+    against the baseline (the page has the rest)."""
+    from rich.table import Table
+
+    against = {row["run"]: row for row in data["headline"]}
+    table = Table(title=f"{data['title']}: {data['num_levels']:,} levels, {data['episodes']} episodes per level "
+                        f"({data['interval']})", header_style="bold")
+    for column in ("run", "method", "stopped by", "total env steps", "mean success", f"− {data['baseline']}",
+                   "verdict"):
+        table.add_column(column, justify="left" if column in ("run", "method", "stopped by", "verdict") else "right")
+    for run, evaluated in zip(data["runs"], data["cvar"]["runs"]):
+        row = against.get(run["run"])
+        difference = "" if row is None else f"{row['mean_success']['value']:+.3f}" + (
+            f" {_interval(row['mean_success']['ci'], True)}" if "ci" in row["mean_success"] else "")
+        table.add_row(run["run"], run["method"], run["stopped_by"],
+                      "—" if run["total_env_steps"] is None else f"{run['total_env_steps']:,}",
+                      _mean_se(evaluated["mean_success"]), difference, "baseline" if row is None else row["verdict"])
+    stdout.print(table)

@@ -44,8 +44,8 @@ figure{margin:.6em 0 1em}
 figure img{display:block;max-width:100%;height:auto;border:1px solid #eef0f4}
 figcaption{color:#4b5563;font-size:12px;margin-top:.3em}
 code{font-size:.92em;background:#f4f6f9;padding:0 .25em;border-radius:3px;overflow-wrap:anywhere}
-nav{font-size:.9em;margin:.4em 0}
-nav a{margin-right:.8em;white-space:nowrap}
+nav{display:flex;flex-wrap:wrap;gap:.2em .9em;font-size:.9em;margin:.4em 0}
+nav a{white-space:nowrap}
 @media (max-width:640px){main{padding:10px 10px 30px}body{font-size:14px}h1{font-size:1.25em}th,td{padding:3px 6px}}
 """.strip()
 
