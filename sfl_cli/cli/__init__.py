@@ -11,6 +11,7 @@ import sys
 import typer
 
 from sfl_cli.cli import levels, training, evaluation, analysis, reporting, catalogue  # noqa: F401, I001 (registering, in help order)
+from sfl_cli.cli import common
 from sfl_cli.cli.common import app, stderr
 from sfl_cli.errors import SflError
 
@@ -21,6 +22,7 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the app, turning errors into one line on stderr and an exit code.
 
     Usage errors are recognised by duck typing, since typer has both used and vendored click."""
+    common.invocation[:] = sys.argv[1:] if argv is None else [str(arg) for arg in argv]
     command = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name="sfl", standalone_mode=False)

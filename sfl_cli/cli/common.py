@@ -32,6 +32,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
 )
+invocation: list[str] = []  # the arguments of the running command line (set by `main`), for provenance
 stdout = Console(soft_wrap=True)
 stderr = Console(stderr=True)
 

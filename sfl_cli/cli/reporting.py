@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
+from sfl_cli.cli import common
 from sfl_cli.cli.common import app, bootstrap_seed_option, print_json, progress_bar, samples_option, stderr, stdout
 from sfl_cli.cli.evaluation import (EPISODES_HELP, LEVELS_HELP, NUM_LEVELS_HELP, RUNS_HELP, _bootstrap,
                                     _evaluation_progress, _interval, _mean_se)
@@ -60,7 +60,7 @@ def report(
     bootstrap = _bootstrap(None if not ci else ci, bootstrap_samples, bootstrap_seed, "percentile", stratified=True)
     with progress_bar() as progress:
         data = reporting.build(run_dirs, levels, num_levels, episodes, alphas, baseline, bootstrap, test_set, smooth,
-                               score_analysis_dirs, ["sfl", *sys.argv[1:]], _evaluation_progress(progress),
+                               score_analysis_dirs, ["sfl", *common.invocation], _evaluation_progress(progress),
                                log=lambda text: stderr.print(text, highlight=False, soft_wrap=True))
     written = reporting.write(data, output)
     for line in data["warnings"]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import datetime
 import math
 import platform
+import shlex
 import sys
 from pathlib import Path
 
@@ -260,7 +261,7 @@ def provenance(command: list[str] | None, runs) -> dict:
             packages[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             pass
-    return {"sfl_version": packages["sfl"], "command": " ".join(command or sys.argv),
+    return {"sfl_version": packages["sfl"], "command": shlex.join(command or sys.argv),
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "python": platform.python_version(), "packages": packages,
             "runs": [{"run": run.label, "preset": run.trained.config.get("preset"),
@@ -284,7 +285,10 @@ def build(texts: list[str], levels=None, num_levels: int | None = None, episodes
     if smooth < 1:
         raise SflError(f"--smooth must be at least 1 (1: no smoothing), got {smooth}")
     risk.validate_alphas(alphas or [100])
-    reference = 0 if baseline is None else inputs.run_index(texts, baseline)
+    try:
+        reference = 0 if baseline is None else inputs.run_index(texts, baseline)
+    except SflError:
+        raise SflError(f"--baseline {baseline} is not one of the runs given; name it among the RUN arguments too")
     warnings = []
     runs = inputs.load_runs(texts, warnings.append)
     env = inputs.common_env(runs)
