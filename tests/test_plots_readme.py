@@ -91,6 +91,9 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
         for kind, rows in (("ledger", 3), ("cvar", 3), ("cvar-difference", 2), ("dominate", 2), ("test-set", 3),
                            ("buffers", 3)):
             assert tables.make(f"laptop-jaxnav-{table}/{kind}", plots).count("\n") == 2 + rows, kind
+        page = json.loads((figures / "data" / "report.json").read_text())  # what sfl report put on the page
+        assert (plots / f"laptop-jaxnav-{table}-report.html").stat().st_size > 10_000
+        assert [run["method"] for run in page["runs"]] == ["sfl", "dr", "plr"] and len(page["headline"]) == 2
     status = json.loads((tmp_path / "steps" / "jaxnav-dr" / "status.json").read_text())
     assert status["total_env_steps"] >= 1_000_000  # the quick step budget
     assert tables.make("laptop-jaxnav-steps/score-analysis", plots).startswith("| score |")

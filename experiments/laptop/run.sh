@@ -163,6 +163,21 @@ score_analysis() {
   cp "$out/results/$env-score-analysis-plr.json" "$figures/data/"
 }
 
+# report TABLE ENV NAME... [-- SCORE_DIR]: the table's page, plots/laptop-ENV-TABLE-report.html (sfl report), from
+# the per-level results the cvar and dominate stages cached (same levels, episodes and bootstrap options: only
+# the test maps are rolled out again), with the score analysis of SCORE_DIR when given.
+report() {
+  local table=$1 env=$2; shift 2
+  local runs=() extra=() page="$plots/laptop-$env-$table-report.html"
+  while [ $# -gt 0 ]; do
+    if [ "$1" = -- ]; then extra=(--score-analysis "$2"); break; fi
+    runs+=("$out/$table/$1"); shift
+  done
+  once "$out/results/$table-$env-report.json" sfl report "${runs[@]}" --num-levels "$eval_levels" \
+    --episodes "$eval_episodes" --ci 95 --smooth 10 "${extra[@]}" -o "$page" --json
+  cp "$out/results/$table-$env-report.json" "$plots/laptop-$env-$table/data/report.json"
+}
+
 say "JaxNav (single robot), cpu preset; results in $out, figures in $plots/laptop-jaxnav-{steps,time}"
 jaxnav_names=()
 for method in "${jaxnav_methods[@]}"; do train jaxnav "jaxnav-$method" "$method"; jaxnav_names+=("jaxnav-$method"); done
@@ -177,8 +192,10 @@ easy_levels="$out/levels/jaxnav-easy.parquet"
   --seed 1 -o "$easy_levels" --json > "$out/results/steps-jaxnav-easy-levels.json"
 evaluate steps jaxnav "$plots/laptop-jaxnav-steps" "${jaxnav_names[@]}" "${crossover_names[@]}"
 score_analysis jaxnav "$plots/laptop-jaxnav-steps"
+report steps jaxnav "${jaxnav_names[@]}" "${crossover_names[@]}" -- "$out/results/jaxnav-score-analysis-plr"
 easy_levels=""
 evaluate time jaxnav "$plots/laptop-jaxnav-time" "${jaxnav_names[@]}"
+report time jaxnav "${jaxnav_names[@]}"
 
 if [ "$minigrid" = 1 ]; then
   say "Minigrid, cpu preset; figures in $plots/laptop-minigrid-{steps,time}"
@@ -186,6 +203,8 @@ if [ "$minigrid" = 1 ]; then
   for method in "${minigrid_methods[@]}"; do train minigrid "minigrid-$method" "$method"; minigrid_names+=("minigrid-$method"); done
   evaluate steps minigrid "$plots/laptop-minigrid-steps" "${minigrid_names[@]}"
   score_analysis minigrid "$plots/laptop-minigrid-steps"
+  report steps minigrid "${minigrid_names[@]}" -- "$out/results/minigrid-score-analysis-plr"
   evaluate time minigrid "$plots/laptop-minigrid-time" "${minigrid_names[@]}"
+  report time minigrid "${minigrid_names[@]}"
 fi
-say "done: results in $out/results, figures in $plots"
+say "done: results in $out/results, figures in $plots, one page per table: $plots/laptop-*-report.html"
