@@ -99,7 +99,7 @@ def _flatten(config: dict, prefix: str = "") -> dict:
 def config_differences(runs) -> list[dict]:
     """[{key, values: [one per run, None where a run lacks the key]}] for every config key whose value is
     not the same in all runs (package versions aside: they are under provenance)."""
-    flat = [_flatten({key: value for key, value in run.trained.config.items() if key != "versions"}) for run in runs]
+    flat = [_flatten({key: value for key, value in _config(run).items() if key != "versions"}) for run in runs]
     keys = list(dict.fromkeys(key for config in flat for key in config))
     differing = []
     for key in keys:
@@ -113,9 +113,14 @@ def level_set_params(level_set) -> dict:
     return dict(level_set.metadata.get("env_params") or {})
 
 
+def _config(run) -> dict:
+    return getattr(run.trained, "config", None) or {}
+
+
 def run_env_params(run) -> dict:
-    trainer = run.trained.trainer
-    return trainer.env.params_to_dict(trainer.env_params)
+    """The env parameters a run trained with ({} for an input that does not say)."""
+    trainer = getattr(run.trained, "trainer", None)
+    return {} if trainer is None else trainer.env.params_to_dict(trainer.env_params)
 
 
 def distribution_warnings(runs, level_set) -> list[str]:
@@ -188,7 +193,7 @@ def buffer_table(runs) -> dict | None:
         if directory is None or not (directory / run_files.METRICS).exists():
             continue
         try:
-            score_analysis.buffer_columns(run.trained.config, pq.read_schema(directory / run_files.METRICS).names)
+            score_analysis.buffer_columns(_config(run), pq.read_schema(directory / run_files.METRICS).names)
         except SflError:
             continue
         chosen.append(run)
@@ -264,7 +269,7 @@ def provenance(command: list[str] | None, runs) -> dict:
     return {"sfl_version": packages["sfl"], "command": shlex.join(command or sys.argv),
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "python": platform.python_version(), "packages": packages,
-            "runs": [{"run": run.label, "preset": run.trained.config.get("preset"),
+            "runs": [{"run": run.label, "preset": _config(run).get("preset"),
                       "versions": run_files.read_config(_run_dir(run)).get("versions", {}) if _run_dir(run) else {}}
                      for run in runs]}
 
