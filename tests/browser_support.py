@@ -6,7 +6,6 @@ the browser) and 4 (from it)."""
 from __future__ import annotations
 
 import base64
-import fcntl
 import json
 import os
 import select
@@ -28,17 +27,18 @@ class Browser:
     """One headless Chromium with one page; `events` holds every protocol event received."""
 
     def __init__(self, user_data_dir):
+        os.makedirs(user_data_dir, exist_ok=True)
+        self._log_path = os.path.join(user_data_dir, "chromium-stderr.log")  # a file: a pipe could fill and block it
+        self._log = open(self._log_path, "wb")
         to_browser, self._write = os.pipe()
         self._read, from_browser = os.pipe()
 
-        def descriptors():  # in the child, before exec: the pipe ends on fds 3 and 4, inheritable
-            high = [fcntl.fcntl(fd, fcntl.F_DUPFD, 10) for fd in (to_browser, from_browser)]  # off 3 and 4 first
-            os.dup2(high[0], 3)
-            os.dup2(high[1], 4)
-
-        self.process = subprocess.Popen([chromium(), *FLAGS, f"--user-data-dir={user_data_dir}", "about:blank"],
-                                        preexec_fn=descriptors, close_fds=False, stdin=subprocess.DEVNULL,
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # the shell puts the pipe ends on fds 3 and 4 and execs chromium (no Python runs in the child, which
+        # would be unsafe in a process with JAX's threads)
+        command = ["/bin/sh", "-c", f'exec "$0" "$@" 3<&{to_browser} 4>&{from_browser}', chromium(), *FLAGS,
+                   f"--user-data-dir={user_data_dir}", "about:blank"]
+        self.process = subprocess.Popen(command, pass_fds=(to_browser, from_browser), stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.DEVNULL, stderr=self._log)
         os.close(to_browser)
         os.close(from_browser)
         self._buffer, self._id, self.events, self.session = b"", 0, [], None
@@ -54,7 +54,8 @@ class Browser:
                 raise TimeoutError("no answer from chromium")
             chunk = os.read(self._read, 1 << 20)
             if not chunk:
-                raise RuntimeError(f"chromium exited: {self.process.stderr.read().decode()[-2000:]}")
+                with open(self._log_path, "rb") as log:
+                    raise RuntimeError(f"chromium exited: {log.read().decode(errors='replace')[-2000:]}")
             self._buffer += chunk
         message, self._buffer = self._buffer.split(b"\0", 1)
         return json.loads(message)
@@ -140,3 +141,4 @@ class Browser:
             self.process.wait()
         os.close(self._read)
         os.close(self._write)
+        self._log.close()

@@ -336,7 +336,8 @@ def score_analysis_section(report: dict) -> str:
 
 def provenance_section(report: dict) -> str:
     made = report["provenance"]
-    rows = [["command", f"<code>{esc(made['command'])}</code>"], ["date", esc(made["date"])],
+    rows = [["command", f"<code>{N(made['command'], ['provenance', 'command'], 's')}</code>"],
+            ["date", N(made["date"], ["provenance", "date"], "s")],
             ["python", N(made["python"], ["provenance", "python"], "s")]]
     rows += [[esc(name), N(version, ["provenance", "packages", name], "s")] for name, version in made["packages"].items()]
     text = '<h2 id="provenance">How this page was made</h2>' + table(["", "value"], rows)
