@@ -254,3 +254,18 @@ def test_in_headless_chromium(made, tmp_path):
         assert requested and all(url.startswith(("file://", "data:")) for url in requested)
     finally:
         browser.close()
+
+
+def test_one_run_has_no_comparison_sections(made, copies, tmp_path):
+    bootstrap = statistics.Bootstrap(95, 200)
+    alone = reporting.build([str(copies["dr"])], num_levels=12, episodes=2, bootstrap=bootstrap, test_set="none")
+    point = lambda row: [(stats["mean"], stats["per_seed"]) for stats in (row["mean_success"], *row["cvar"].values())]
+    assert point(alone["cvar"]["runs"][0]) == point(made[1]["cvar"]["runs"][0]) and "differences" not in alone["cvar"]
+    assert alone["headline"] == [] and alone["dominate"] is None and alone["config_differences"] == []
+    written = reporting.write(alone, tmp_path / "alone.html")
+    text = (tmp_path / "alone.html").read_text()
+    assert written["figures"] == 3 and written["bytes"] == len(text.encode())  # CVaR and the two curves
+    assert 'id="cvar"' in text and 'id="summary"' not in text and 'id="dominate"' not in text
+    parser = Spans()
+    parser.feed(text)
+    check_numbers(parser.spans, parser.cells, alone)

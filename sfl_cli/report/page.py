@@ -38,7 +38,7 @@ caption{caption-side:top;text-align:left;color:#4b5563;font-size:12px;padding:0 
 th,td{padding:4px 9px;border-bottom:1px solid #e3e7ee;text-align:right;white-space:nowrap;vertical-align:top}
 thead th{background:#f4f6f9;border-bottom:2px solid #d5dbe4}
 tbody th{text-align:left;font-weight:600}
-td.t{text-align:left}
+table.text td{text-align:left}
 .ahead{color:#1f7a34;font-weight:600}.behind{color:#b42318;font-weight:600}
 figure{margin:.6em 0 1em}
 figure img{display:block;max-width:100%;height:auto;border:1px solid #eef0f4}
@@ -80,9 +80,10 @@ class Number:
 N = Number()
 
 
-def table(head: list[str], rows: list[list[str]], caption: str | None = None) -> str:
-    """A table in a horizontally scrolling box; cells are HTML already; the first cell of a row is its header."""
-    parts = ['<div class="scroll"><table>']
+def table(head: list[str], rows: list[list[str]], caption: str | None = None, text: bool = False) -> str:
+    """A table in a horizontally scrolling box; cells are HTML already; the first cell of a row is its header;
+    `text`: its cells are aligned left (text, not figures)."""
+    parts = ['<div class="scroll"><table class="text">' if text else '<div class="scroll"><table>']
     if caption:
         parts.append(f"<caption>{caption}</caption>")
     parts.append("<thead><tr>" + "".join(f"<th>{cell}</th>" for cell in head) + "</tr></thead><tbody>")
@@ -340,7 +341,7 @@ def provenance_section(report: dict) -> str:
             ["date", N(made["date"], ["provenance", "date"], "s")],
             ["python", N(made["python"], ["provenance", "python"], "s")]]
     rows += [[esc(name), N(version, ["provenance", "packages", name], "s")] for name, version in made["packages"].items()]
-    text = '<h2 id="provenance">How this page was made</h2>' + table(["", "value"], rows)
+    text = '<h2 id="provenance">How this page was made</h2>' + table(["", "value"], rows, text=True)
     trained = made["runs"]
     names = list(dict.fromkeys(name for run in trained for name in run["versions"]))
     if names:
