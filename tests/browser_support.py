@@ -33,9 +33,9 @@ class Browser:
         to_browser, self._write = os.pipe()
         self._read, from_browser = os.pipe()
 
-        # the shell puts the pipe ends on fds 3 and 4 and execs chromium (no Python runs in the child, which
-        # would be unsafe in a process with JAX's threads)
-        command = ["/bin/sh", "-c", f'exec "$0" "$@" 3<&{to_browser} 4>&{from_browser}', chromium(), *FLAGS,
+        # bash puts the pipe ends on fds 3 and 4 and execs chromium: no Python runs in the child (unsafe in a
+        # process with JAX's threads), and unlike dash, bash redirects from fds above 9
+        command = ["bash", "-c", f'exec "$0" "$@" 3<&{to_browser} 4>&{from_browser}', chromium(), *FLAGS,
                    f"--user-data-dir={user_data_dir}", "about:blank"]
         self.process = subprocess.Popen(command, pass_fds=(to_browser, from_browser), stdin=subprocess.DEVNULL,
                                         stdout=subprocess.DEVNULL, stderr=self._log)
