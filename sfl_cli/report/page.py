@@ -34,7 +34,7 @@ p,li,dd{overflow-wrap:anywhere}
 .ok{background:#eef8ef;border-left:4px solid #3c9a4b;padding:.5em 1em;margin:1em 0}
 .scroll{overflow-x:auto;max-width:100%;margin:.4em 0 1em;-webkit-overflow-scrolling:touch}
 table{border-collapse:collapse;font-size:13px;font-variant-numeric:tabular-nums}
-caption{caption-side:top;text-align:left;color:#4b5563;font-size:12px;padding:0 0 .3em}
+.cap{color:#4b5563;font-size:12px;margin:.6em 0 .2em}
 th,td{padding:4px 9px;border-bottom:1px solid #e3e7ee;text-align:right;white-space:nowrap;vertical-align:top}
 thead th{background:#f4f6f9;border-bottom:2px solid #d5dbe4}
 tbody th{text-align:left;font-weight:600}
@@ -83,9 +83,8 @@ N = Number()
 def table(head: list[str], rows: list[list[str]], caption: str | None = None, text: bool = False) -> str:
     """A table in a horizontally scrolling box; cells are HTML already; the first cell of a row is its header;
     `text`: its cells are aligned left (text, not figures)."""
-    parts = ['<div class="scroll"><table class="text">' if text else '<div class="scroll"><table>']
-    if caption:
-        parts.append(f"<caption>{caption}</caption>")
+    parts = [f'<p class="cap">{caption}</p>' if caption else "",  # outside the box: it wraps on a phone
+             '<div class="scroll"><table class="text">' if text else '<div class="scroll"><table>']
     parts.append("<thead><tr>" + "".join(f"<th>{cell}</th>" for cell in head) + "</tr></thead><tbody>")
     for row in rows:
         parts.append("<tr><th>" + row[0] + "</th>" + "".join(f"<td>{cell}</td>" for cell in row[1:]) + "</tr>")
