@@ -13,6 +13,7 @@ bootstrap options rolls nothing out for them. `page.render` turns the object int
 from __future__ import annotations
 
 import datetime
+import json
 import math
 import platform
 import shlex
@@ -98,12 +99,14 @@ def _flatten(config: dict, prefix: str = "") -> dict:
 
 def config_differences(runs) -> list[dict]:
     """[{key, values: [one per run, None where a run lacks the key]}] for every config key whose value is
-    not the same in all runs (package versions aside: they are under provenance)."""
+    not the same in all runs (package versions aside: they are under provenance); a list or mapping (e.g. a
+    resumed run's history) as compact JSON text."""
     flat = [_flatten({key: value for key, value in _config(run).items() if key != "versions"}) for run in runs]
     keys = list(dict.fromkeys(key for config in flat for key in config))
     differing = []
     for key in keys:
         values = [config.get(key) for config in flat]
+        values = [json.dumps(value, sort_keys=True) if isinstance(value, (list, dict)) else value for value in values]
         if any(value != values[0] for value in values[1:]):
             differing.append({"key": key, "values": values})
     return differing

@@ -190,8 +190,7 @@ def runs_section(report: dict) -> str:
             cells = []
             for position, value in enumerate(entry["values"]):
                 path = ["config_differences", index, "values", position]
-                cells.append(N(value, path, "s") if isinstance(value, (int, float)) and not isinstance(value, bool)
-                             else esc("—" if value is None else value))
+                cells.append(N(value, path, "s"))  # numbers, names and JSON text alike tied to the report
             body.append([f"<code>{esc(entry['key'])}</code>", *cells])
         text += "<h3>Config keys that differ between the runs</h3>" + table(["key"] + _runs_head(report["runs"])[1:],
                                                                              body)
