@@ -269,3 +269,14 @@ def test_one_run_has_no_comparison_sections(made, copies, tmp_path):
     parser = Spans()
     parser.feed(text)
     check_numbers(parser.spans, parser.cells, alone)
+
+
+def test_config_differences_leave_out_versions_and_history():
+    from types import SimpleNamespace
+
+    run = lambda config: SimpleNamespace(trained=SimpleNamespace(config=config))
+    first = {"ppo": {"lr": 1e-3, "epochs": 1}, "history": [{"from_update": 1}], "versions": {"jax": "1"}, "b": [1, 2]}
+    second = {"ppo": {"lr": 3e-4, "epochs": 1}, "history": [], "versions": {"jax": "2"}, "b": [1], "c": "x"}
+    assert reporting.config_differences([run(first), run(second)]) == [
+        {"key": "ppo.lr", "values": [1e-3, 3e-4]}, {"key": "b", "values": ["[1, 2]", "[1]"]},
+        {"key": "c", "values": [None, "x"]}]

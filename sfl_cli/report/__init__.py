@@ -25,6 +25,7 @@ from sfl_cli.errors import SflError
 
 CURVE_METRICS = ("test_success", "mean_return")
 CURVE_AXES = ("total_env_steps", "wall_seconds")
+NOT_CONFIG = ("versions", "history")  # config.json's package versions (under provenance) and resume history
 LEDGER_KEYS = ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps", "wall_seconds",
                "compile_seconds")
 HEADLINE_ALPHA = 10.0  # the summary's CVaR: the α nearest to 10 % (log scale) among those below 100
@@ -99,9 +100,9 @@ def _flatten(config: dict, prefix: str = "") -> dict:
 
 def config_differences(runs) -> list[dict]:
     """[{key, values: [one per run, None where a run lacks the key]}] for every config key whose value is
-    not the same in all runs (package versions aside: they are under provenance); a list or mapping (e.g. a
-    resumed run's history) as compact JSON text."""
-    flat = [_flatten({key: value for key, value in _config(run).items() if key != "versions"}) for run in runs]
+    not the same in all runs (package versions and the resume history aside); a list or mapping as compact
+    JSON text."""
+    flat = [_flatten({key: value for key, value in _config(run).items() if key not in NOT_CONFIG}) for run in runs]
     keys = list(dict.fromkeys(key for config in flat for key in config))
     differing = []
     for key in keys:
