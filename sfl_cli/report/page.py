@@ -38,7 +38,7 @@ table{border-collapse:collapse;font-size:13px;font-variant-numeric:tabular-nums}
 th,td{padding:4px 9px;border-bottom:1px solid #e3e7ee;text-align:right;white-space:nowrap;vertical-align:top}
 thead th{background:#f4f6f9;border-bottom:2px solid #d5dbe4}
 tbody th{text-align:left;font-weight:600}
-table.text td{text-align:left}
+table.text td{text-align:left;white-space:normal;overflow-wrap:anywhere;min-width:12em}
 .ahead{color:#1f7a34;font-weight:600}.behind{color:#b42318;font-weight:600}
 figure{margin:.6em 0 1em}
 figure img{display:block;max-width:100%;height:auto;border:1px solid #eef0f4}
