@@ -142,6 +142,21 @@ score_analysis() {
   cp "$out/results/$env-score-analysis-plr.json" "$figures/data/"
 }
 
+# report TABLE ENV NAME... [-- SCORE_DIR]: the table's page, plots/laptop-ENV-TABLE-report.html (sfl report), from
+# the per-level results the cvar and dominate stages cached (same levels, episodes and bootstrap options: only
+# the test maps are rolled out again), with the score analysis of SCORE_DIR when given.
+report() {
+  local table=$1 env=$2; shift 2
+  local runs=() extra=() page="$plots/laptop-$env-$table-report.html"
+  while [ $# -gt 0 ]; do
+    if [ "$1" = -- ]; then extra=(--score-analysis "$2"); break; fi
+    runs+=("$out/$table/$1"); shift
+  done
+  once "$out/results/$table-$env-report.json" sfl report "${runs[@]}" --num-levels "$eval_levels" \
+    --episodes "$eval_episodes" --ci 95 --smooth 10 "${extra[@]}" -o "$page" --json
+  cp "$out/results/$table-$env-report.json" "$plots/laptop-$env-$table/data/report.json"
+}
+
 say "JaxNav (single robot), cpu preset; results in $out, figures in $plots/laptop-jaxnav-{steps,time}"
 train jaxnav
 read -r -a jaxnav_steps <<< "$(names jaxnav steps)"  # with the crossed-over scores' runs (step budget only)
@@ -152,8 +167,10 @@ easy_levels="$out/levels/jaxnav-easy.parquet"
   --seed 1 -o "$easy_levels" --json > "$out/results/steps-jaxnav-easy-levels.json"
 evaluate steps jaxnav "$plots/laptop-jaxnav-steps" "${jaxnav_steps[@]}"
 score_analysis jaxnav "$plots/laptop-jaxnav-steps"
+report steps jaxnav "${jaxnav_steps[@]}" -- "$out/results/jaxnav-score-analysis-plr"
 easy_levels=""
 evaluate time jaxnav "$plots/laptop-jaxnav-time" "${jaxnav_time[@]}"
+report time jaxnav "${jaxnav_time[@]}"
 
 if [ "$minigrid" = 1 ]; then
   say "Minigrid, cpu preset; figures in $plots/laptop-minigrid-{steps,time}"
@@ -162,6 +179,8 @@ if [ "$minigrid" = 1 ]; then
   read -r -a minigrid_time <<< "$(names minigrid time)"
   evaluate steps minigrid "$plots/laptop-minigrid-steps" "${minigrid_steps[@]}"
   score_analysis minigrid "$plots/laptop-minigrid-steps"
+  report steps minigrid "${minigrid_steps[@]}" -- "$out/results/minigrid-score-analysis-plr"
   evaluate time minigrid "$plots/laptop-minigrid-time" "${minigrid_time[@]}"
+  report time minigrid "${minigrid_time[@]}"
 fi
-say "done: results in $out/results, figures in $plots"
+say "done: results in $out/results, figures in $plots, one page per table: $plots/laptop-*-report.html"
