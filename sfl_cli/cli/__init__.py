@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from sfl_cli.cli import levels, training, evaluation, analysis, catalogue  # noqa: F401, I001 (registering, in help order)
+from sfl_cli.cli import levels, training, evaluation, exchange, analysis, catalogue  # noqa: F401, I001 (registering, in help order)
 from sfl_cli.cli.common import app, stderr
 from sfl_cli.errors import SflError
 

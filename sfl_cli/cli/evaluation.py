@@ -16,7 +16,8 @@ from sfl_cli.cli.common import (app, bootstrap_seed_option, ci_method_option, pr
 from sfl_cli.errors import SflError
 
 RUNS_HELP = ("A run directory written by `sfl train` (all its seeds), or some of its seeds as RUN:seed=1 or "
-             "RUN:seed=0,2. Runs are labelled by directory name.")
+             "RUN:seed=0,2; or a directory of imported results written by `sfl import-results` (docs/import.md). "
+             "Runs are labelled by directory name.")
 LEVELS_HELP = ("Level set to evaluate on (Parquet, of the runs' env). Default: the env's 10,000 solvable levels "
                "shipped with sfl (minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet, "
                "xland-10k.parquet; the repository's levelsets/, installed as package data).")
@@ -55,6 +56,11 @@ def _bootstrap(ci, samples: int, seed: int, method: str, stratified: bool):
         raise SflError("--ci-method bca needs a statistic of one resampled sample, but cvar and dominate resample "
                        "seeds and levels together; use --ci-method percentile here (bca serves sfl eval)")
     return bootstrap
+
+
+def _episodes(episodes) -> str:
+    """"10 episodes", or what imported results without a recorded count say."""
+    return "unrecorded episodes" if episodes is None else f"{episodes} episodes"
 
 
 def _missing(value) -> bool:
@@ -175,8 +181,9 @@ def cvar(
         raise SflError(f"--compare {compare} needs at least one other run to compare with")
     runs = _load(run_dirs)
     level_set = inputs.load_levels(levels, runs, _warn, num_levels)
+    episodes = inputs.episodes_of(runs, level_set, episodes, _warn)
     chosen = risk.validate_alphas(alphas or risk.default_alphas(runs[0].env_name))
-    stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {episodes} episodes "
+    stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {_episodes(episodes)} "
                  f"per level; compiling ...", highlight=False, soft_wrap=True)
     with progress_bar() as progress:
         report, tables = risk.evaluate(runs, level_set, chosen, episodes, _evaluation_progress(progress), bootstrap,
@@ -205,7 +212,7 @@ def print_cvar(report: dict, count: int) -> None:
 
     _print_status(report["runs"])
     alphas = list(report["runs"][0]["cvar"])
-    table = Table(title=f"CVaR of success on {count:,} levels of {report['levels']}, {report['episodes']} episodes "
+    table = Table(title=f"CVaR of success on {count:,} levels of {report['levels']}, {_episodes(report['episodes'])} "
                         f"per level ({_spread(report['runs'])})", header_style="bold")
     table.add_column("")
     for run in report["runs"]:
@@ -293,6 +300,7 @@ def dominate(
     _check_outputs(plot)
     runs = _load(run_dirs)
     level_set = inputs.load_levels(levels, runs, _warn, num_levels)
+    episodes = inputs.episodes_of(runs, level_set, episodes, _warn)
     stderr.print(f"comparing {len(runs)} runs on {len(level_set):,} levels of {level_set.path}; compiling ...",
                  highlight=False, soft_wrap=True)
     with progress_bar() as progress:
@@ -356,6 +364,7 @@ def evaluate_test_set(
     bootstrap = _bootstrap(ci, bootstrap_samples, bootstrap_seed, ci_method, stratified=False)
     _check_outputs(plot)
     runs = _load(run_dirs)
+    inputs.trained_only(runs, "sfl eval")
     name, levels = testsets.load(inputs.common_env(runs), test_set)
     with progress_bar() as progress:
         report = _json_safe(testsets.evaluate(runs, name, levels, episodes, _evaluation_progress(progress), bootstrap))

@@ -25,7 +25,7 @@ import numpy as np
 
 from sfl_cli import statistics
 from sfl_cli.errors import SflError
-from sfl_cli.evaluate.results import SeedResults, levels_digest
+from sfl_cli.evaluate.results import LevelResults
 
 def default_alphas(env_name: str) -> tuple[float, ...]:
     """The α list of the paper's figures for the env (`Environment.alphas`)."""
@@ -108,7 +108,7 @@ def resampled_cvar(pass_a, pass_b, alphas, resampling: statistics.Stratified) ->
     return np.stack([columns[alpha] for alpha in alphas], axis=1), depth
 
 
-def _resampled_seed(results: SeedResults, alphas, resampling: statistics.Stratified, track=None) -> np.ndarray:
+def _resampled_seed(results: LevelResults, alphas, resampling: statistics.Stratified, track=None) -> np.ndarray:
     """`resampled_cvar` of a cached seed, pass B first extended to the levels the resamples reach."""
     values, depth = resampled_cvar(results.success["A"], results.success["B"], alphas, resampling)
     if np.isnan(values).any():
@@ -125,7 +125,6 @@ def evaluate(runs, level_set, alphas, episodes: int, track=None, bootstrap: stat
     its interval resamples (`ci_over`); with `reference` (an index into `runs`), `differences` holds every
     other run's CVaR minus the reference's at each α (paired on the same resampled levels)."""
     alphas = validate_alphas(alphas)
-    digest = levels_digest(level_set)
     report = {"levels": str(level_set.path), "num_levels": len(level_set), "episodes": episodes, "runs": []}
     resampling = statistics.Stratified(len(level_set), bootstrap) if bootstrap else None
     with_mean = alphas if 100 in alphas else (*alphas, 100)  # α = 100 is the mean success
@@ -133,7 +132,7 @@ def evaluate(runs, level_set, alphas, episodes: int, track=None, bootstrap: stat
     for run in runs:
         per_seed_cvar, per_seed_mean, per_seed_resampled = [], [], []
         for seed in run.seeds:
-            results = SeedResults(run, seed, level_set, digest, episodes)
+            results = run.results(seed, level_set, episodes)
             results.ensure("A", np.arange(len(level_set)), track)
             results.ensure("B", pass_b_rows(results.success["A"], alphas), track)
             if resampling is not None:
@@ -141,7 +140,7 @@ def evaluate(runs, level_set, alphas, episodes: int, track=None, bootstrap: stat
             per_seed_cvar.append(cvar_at(results.success["A"], results.success["B"], alphas))
             per_seed_mean.append(float(results.success["A"].mean()))
             tables.append(results.table(run.label))
-        row = {"run": run.label, "env": run.env_name, "method": run.trained.method, "seeds": run.seeds,
+        row = {"run": run.label, "env": run.env_name, "method": run.method, "seeds": run.seeds,
                **run.status, "mean_success": over_seeds(per_seed_mean),
                "cvar": {alpha_label(alpha): over_seeds([values[alpha] for values in per_seed_cvar]) for alpha in alphas}}
         if resampling is not None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 
 from sfl_cli import statistics
-from sfl_cli.evaluate.results import SeedResults, levels_digest
 
 BINS = 10
 EQUAL_TOLERANCE = 1e-9
@@ -30,11 +29,11 @@ def fractions(a, b) -> dict[str, float]:
             "worse": float(np.mean(~equal & (difference < 0)))}
 
 
-def per_seed_success(run, level_set, digest: str, episodes: int, track=None) -> np.ndarray:
+def per_seed_success(run, level_set, episodes: int, track=None) -> np.ndarray:
     """[seeds, levels]: pass-A success (rolled out only where not cached)."""
     per_seed = []
     for seed in run.seeds:
-        results = SeedResults(run, seed, level_set, digest, episodes)
+        results = run.results(seed, level_set, episodes)
         results.ensure("A", np.arange(len(level_set)), track)
         per_seed.append(results.success["A"])
     return np.array(per_seed)
@@ -57,8 +56,7 @@ def compare(runs, level_set, episodes: int, track=None, bootstrap: statistics.Bo
     """Run A = runs[0] against each of runs[1:] -> {"levels", "num_levels", "episodes", "reference", "runs":
     [each run's status], "comparisons": [{"run", "better", "equal", "worse", "probability_of_improvement":
     {"value", "ci"}, "counts": counts[x bin][y bin] with A on x}]}; "ci" is null without `bootstrap`."""
-    digest = levels_digest(level_set)
-    success = [per_seed_success(run, level_set, digest, episodes, track) for run in runs]
+    success = [per_seed_success(run, level_set, episodes, track) for run in runs]
     resampling = statistics.Stratified(len(level_set), bootstrap) if bootstrap else None
     comparisons = []
     for run, other in zip(runs[1:], success[1:]):
@@ -71,6 +69,6 @@ def compare(runs, level_set, episodes: int, track=None, bootstrap: statistics.Bo
                             "probability_of_improvement": improvement,
                             "counts": histogram(reference_mean, other_mean).tolist()})
     return {"levels": str(level_set.path), "num_levels": len(level_set), "episodes": episodes,
-            "reference": runs[0].label, "runs": [{"run": run.label, "method": run.trained.method, "seeds": run.seeds,
+            "reference": runs[0].label, "runs": [{"run": run.label, "method": run.method, "seeds": run.seeds,
                                                   **run.status} for run in runs],
             "comparisons": comparisons}

@@ -1,5 +1,6 @@
-"""What the evaluation commands are given: runs (a run directory, or some of its seeds) and a level set,
-checked against each other before any rollout."""
+"""What the evaluation commands are given: runs (a run directory, or some of its seeds; or an
+imported-results directory, `imported.ImportedRun`) and a level set, checked against each other before any
+rollout."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import numpy as np
 
 from sfl_cli import envs, levelsets, runs as run_files, train
 from sfl_cli.errors import SflError
+from sfl_cli.evaluate import imported as imported_results
+from sfl_cli.evaluate import results as results_cache
 
 SEED_SUFFIX = ":seed="
 STATUS_KEYS = ("updates_done", "updates_total", "state", "total_env_steps", "wall_seconds")
@@ -21,6 +24,8 @@ class EvalRun:
     label: str  # how tables, JSON and figures name the run
     trained: train.TrainedRun
     status: dict = dataclasses.field(default_factory=dict)  # STATUS_KEYS, None where unknown
+    imported = False
+    _digest: tuple = dataclasses.field(default=(None, None), repr=False)  # (level set, its digest), last asked
 
     @property
     def seeds(self) -> list[int]:
@@ -29,6 +34,16 @@ class EvalRun:
     @property
     def env_name(self) -> str:
         return self.trained.env_name
+
+    @property
+    def method(self) -> str:
+        return self.trained.method
+
+    def results(self, seed: int, level_set, episodes: int) -> results_cache.SeedResults:
+        """One seed's per-level results on `level_set` (from the cache; `ensure` rolls out the rest)."""
+        if self._digest[0] is not level_set:
+            self._digest = (level_set, results_cache.levels_digest(level_set))
+        return results_cache.SeedResults(self, seed, level_set, self._digest[1], episodes)
 
 
 def parse_run(text: str) -> tuple[Path, list[int] | None]:
@@ -65,7 +80,6 @@ def load_runs(texts: list[str], warn=lambda text: None) -> list[EvalRun]:
         if identity in seen:
             raise SflError(f"{text} is given twice (as {seen[identity]} too); name each run once")
         seen[identity] = text
-    loaded = [train.load_run(path, seeds) for path, seeds in parsed]
     suffix = lambda seeds: f"{SEED_SUFFIX}{','.join(map(str, seeds))}" if seeds else ""
     depth, labels = 1, None
     while True:
@@ -75,7 +89,17 @@ def load_runs(texts: list[str], warn=lambda text: None) -> list[EvalRun]:
         depth += 1
     if depth > 1:
         warn(f"runs share a directory name; labelled by their paths: {', '.join(labels)}")
-    return [EvalRun(label=label, trained=run, status=run_status(run.path)) for label, run in zip(labels, loaded)]
+    return [imported_results.load_imported(path, seeds, label) if imported_results.is_imported(path)
+            else EvalRun(label=label, trained=train.load_run(path, seeds), status=run_status(path))
+            for label, (path, seeds) in zip(labels, parsed)]
+
+
+def trained_only(runs: list, command: str) -> None:
+    """SflError if any of `runs` is imported results (which have no policy to roll out)."""
+    for run in runs:
+        if run.imported:
+            raise SflError(f"{run.label} holds imported results, which have no policy to roll out; {command} needs "
+                           f"runs trained by `sfl train`")
 
 
 def run_status(run_dir) -> dict:
@@ -92,6 +116,8 @@ def status_warnings(runs: list[EvalRun]) -> list[str]:
     lines = []
     for run in runs:
         status = run.status
+        if run.imported:
+            continue
         if status["state"] is None:
             lines.append(f"warning: {run.label} has no status.json; cannot tell whether it finished training")
         elif status["state"] != "finished":
@@ -126,10 +152,18 @@ def shipped_levels(env_name: str) -> Path:
 
 def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | None = None) -> levelsets.LevelSet:
     """The level set to evaluate on (default: the env's shipped 10,000 solvable levels), checked against
-    the runs' env; only its first `count` levels when given."""
+    the runs' env; only its first `count` levels when given. Imported results alone are evaluated on their
+    own level set (`imported.ImportedLevels`); beside trained runs, on the trained runs' level set, which
+    must be theirs (the same digest). Results on different level sets are an error."""
     if count is not None and count < 1:
         raise SflError(f"--num-levels must be at least 1, got {count}")
     env_name = common_env(runs)
+    imported = [run for run in runs if run.imported]
+    if imported and len(imported) == len(runs) and path is None:
+        if count is not None:
+            raise SflError("--num-levels applies to trained runs; imported results are evaluated on all their levels")
+        imported_results.same_level_set(runs)
+        return imported[0].levels()
     if path is None:
         path = shipped_levels(env_name)
     level_set = levelsets.read(path)
@@ -148,8 +182,23 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | 
         raise SflError(f"{path} has repeated level_id values; every level needs its own id")
     if ids.min() < 0 or ids.max() >= 2**32:
         raise SflError(f"{path} has level_id values outside [0, 2^32)")
+    if imported:
+        imported_results.same_level_set(runs, level_set, results_cache.levels_digest(level_set))
     unsolvable = int(np.sum(~level_set.column("solvable").astype(bool)))
     if unsolvable:
         warn(f"warning: {unsolvable} of {len(level_set)} levels in {path} are unsolvable; they count as failures "
              f"(write solvable sets with `sfl sample-levels --solvable-only`)")
     return level_set
+
+
+def episodes_of(runs: list, level_set, episodes: int, warn=lambda text: None) -> int | None:
+    """The episodes per level the statistics count: imported results alone count theirs (None where not
+    recorded); beside trained runs, the trained runs' `episodes`, with a warning for imported results of
+    another count."""
+    if isinstance(level_set, imported_results.ImportedLevels):
+        return level_set.episodes
+    for run in runs:
+        if run.imported and run.info.get("episodes") != episodes:
+            warn(f"warning: {run.label} counts {run.info.get('episodes') or 'unrecorded'} episodes per level, the "
+                 f"trained runs {episodes}: the comparison is not episode-matched")
+    return episodes

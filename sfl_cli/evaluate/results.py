@@ -44,17 +44,51 @@ def cache_path(run_dir, digest: str, episodes: int, seed: int) -> Path:
     return Path(run_dir) / "eval" / f"{digest}-e{episodes}-seed{seed}.parquet"
 
 
-class SeedResults:
-    """Pass A and pass B results of one seed on one level set: success and mean return per level (NaN
-    where not evaluated yet), read from and written back to the cache."""
+class LevelResults:
+    """Pass A and pass B results of one seed of a run on one level set: success and mean return per level
+    in the level set's order (NaN where not evaluated). What cvar.py and dominate.py read, from a trained
+    run's cache (`SeedResults`) or from imported results (`imported.ImportedSeedResults`)."""
+
+    def __init__(self, run, seed: int, level_ids, episodes: int | None, name: str):
+        self.run, self.seed, self.episodes, self.name = run, seed, episodes, name
+        self.level_ids = np.asarray(level_ids)
+        count = len(self.level_ids)
+        self.success = {pass_name: np.full(count, np.nan) for pass_name in ("A", "B")}
+        self.mean_return = {pass_name: np.full(count, np.nan) for pass_name in ("A", "B")}
+
+    def ensure(self, pass_name: str, rows, track=None) -> int:
+        """Make the levels at `rows` (indices into the level set) available for `pass_name` -> how many
+        were rolled out."""
+        raise NotImplementedError
+
+    def table(self, run_label: str | None = None) -> pa.Table:
+        """The evaluated rows, pass A then pass B, in level-set order."""
+        parts = {name: [] for name in COLUMNS}
+        for name in ("A", "B"):
+            done = ~np.isnan(self.success[name])
+            count = int(done.sum())
+            parts["run"] += [run_label or self.name] * count
+            parts["method"] += [self.run.method] * count
+            parts["seed"] += [self.seed] * count
+            parts["pass"] += [name] * count
+            parts["level_id"] += self.level_ids[done].tolist()
+            parts["success"] += self.success[name][done].tolist()
+            parts["mean_return"] += self.mean_return[name][done].tolist()
+            parts["episodes"] += [self.episodes] * count
+        schema = pa.schema([("run", pa.string()), ("method", pa.string()), ("seed", pa.int64()), ("pass", pa.string()),
+                            ("level_id", pa.int64()), ("success", pa.float64()), ("mean_return", pa.float64()),
+                            ("episodes", pa.int64())])
+        return pa.table(parts, schema=schema)
+
+
+class SeedResults(LevelResults):
+    """A trained run's results of one seed, read from and written back to the cache (rolled out where
+    missing)."""
 
     def __init__(self, run, seed: int, level_set, digest: str, episodes: int):
-        self.run, self.seed, self.level_set, self.episodes = run, seed, level_set, episodes
+        super().__init__(run, seed, level_set.column("level_id"), episodes, run.trained.path.name)
+        self.level_set = level_set
         self.path = cache_path(run.trained.path, digest, episodes, seed)
-        self.level_ids = level_set.column("level_id")
-        count = len(self.level_ids)
-        self.success = {name: np.full(count, np.nan) for name in ("A", "B")}
-        self.mean_return = {name: np.full(count, np.nan) for name in ("A", "B")}
         self.key = {"cache_version": CACHE_VERSION, "levels_digest": digest, "episodes": episodes, "seed": seed,
                     "params_digest": hashlib.sha256(runs.params_path(run.trained.path, seed).read_bytes()).hexdigest()}
         self._read()
@@ -92,25 +126,6 @@ class SeedResults:
         self.mean_return[pass_name][missing] = returns
         self._write()
         return int(missing.size)
-
-    def table(self, run_label: str | None = None) -> pa.Table:
-        """The evaluated rows, pass A then pass B, in level-set order."""
-        parts = {name: [] for name in COLUMNS}
-        for name in ("A", "B"):
-            done = ~np.isnan(self.success[name])
-            count = int(done.sum())
-            parts["run"] += [run_label or self.run.trained.path.name] * count
-            parts["method"] += [self.run.trained.method] * count
-            parts["seed"] += [self.seed] * count
-            parts["pass"] += [name] * count
-            parts["level_id"] += self.level_ids[done].tolist()
-            parts["success"] += self.success[name][done].tolist()
-            parts["mean_return"] += self.mean_return[name][done].tolist()
-            parts["episodes"] += [self.episodes] * count
-        schema = pa.schema([("run", pa.string()), ("method", pa.string()), ("seed", pa.int64()), ("pass", pa.string()),
-                            ("level_id", pa.int64()), ("success", pa.float64()), ("mean_return", pa.float64()),
-                            ("episodes", pa.int64())])
-        return pa.table(parts, schema=schema)
 
     def _write(self) -> None:
         table = self.table()
