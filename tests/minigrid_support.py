@@ -40,3 +40,14 @@ def play(fns, params, level, actions):
         obs, state, reward, done, info = fns["step"](state, action, params)
         steps.append(as_np((obs, state, reward, done, info)))
     return first, steps
+
+
+def write_solvable_levels(path, count: int, seed: int, sampled: int):
+    """A level-set file of the first `count` solvable of `sampled` random Minigrid levels (default settings)."""
+    from sfl_cli import envs, levelsets
+
+    env = envs.make("minigrid")
+    levels = jax.vmap(env.sample_level, (0, None))(jax.random.split(jax.random.PRNGKey(seed), sampled), env.default_params)
+    solvable = np.flatnonzero(np.asarray(jax.vmap(env.is_solvable, (0, None))(levels, env.default_params)))[:count]
+    levelsets.write(path, "minigrid", jax.tree.map(lambda x: np.asarray(x)[solvable], levels))
+    return path

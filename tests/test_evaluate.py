@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from minigrid_support import FORWARD, pad13
+from minigrid_support import FORWARD, pad13, write_solvable_levels
 
 from sfl_cli import envs, levelsets, rollout, runs, train
 from sfl_cli.envs.minigrid import level_from_text
@@ -90,13 +90,7 @@ def test_episodes_stop_when_all_have_ended():
 @pytest.fixture(scope="module")
 def level_file(tmp_path_factory):
     """16 solvable Minigrid levels at the default settings."""
-    env = envs.make("minigrid")
-    keys = jax.random.split(jax.random.PRNGKey(4), 64)
-    levels = jax.vmap(env.sample_level, (0, None))(keys, env.default_params)
-    solvable = np.flatnonzero(np.asarray(jax.vmap(env.is_solvable, (0, None))(levels, env.default_params)))[:16]
-    path = tmp_path_factory.mktemp("levels") / "levels16.parquet"
-    levelsets.write(path, "minigrid", jax.tree.map(lambda x: np.asarray(x)[solvable], levels))
-    return path
+    return write_solvable_levels(tmp_path_factory.mktemp("levels") / "levels16.parquet", 16, seed=4, sampled=64)
 
 
 def test_passes_are_independent_and_results_do_not_depend_on_the_batch(tiny_minigrid_runs, level_file):

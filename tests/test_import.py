@@ -4,11 +4,9 @@ the one-pass seed warning, level sets that differ, and the round trip export -> 
 
 import json
 
-import jax
-import numpy as np
 import pytest
+from minigrid_support import write_solvable_levels
 
-from sfl_cli import envs, levelsets
 from sfl_cli.evaluate import imported
 
 # Two training seeds on four levels (env-id 0..3): pass A ranks, pass B measures.
@@ -215,13 +213,7 @@ def test_default_labels_of_the_published_groups():
 
 @pytest.fixture(scope="module")
 def eight_levels(tmp_path_factory):
-    env = envs.make("minigrid")
-    keys = jax.random.split(jax.random.PRNGKey(7), 48)
-    levels = jax.vmap(env.sample_level, (0, None))(keys, env.default_params)
-    solvable = np.flatnonzero(np.asarray(jax.vmap(env.is_solvable, (0, None))(levels, env.default_params)))[:8]
-    path = tmp_path_factory.mktemp("levels") / "levels8.parquet"
-    levelsets.write(path, "minigrid", jax.tree.map(lambda x: np.asarray(x)[solvable], levels))
-    return path
+    return write_solvable_levels(tmp_path_factory.mktemp("levels") / "levels8.parquet", 8, seed=7, sampled=48)
 
 
 def test_round_trip_export_import_cvar(run_cli, tiny_minigrid_runs, eight_levels, tmp_path):

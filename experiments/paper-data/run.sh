@@ -22,9 +22,10 @@ trap 'rm -rf "$WORK"' EXIT
 mkdir -p "$OUT/data"
 CI="--ci 95 --bootstrap-samples 2000 --bootstrap-seed 0"
 
-# env name in sfl, results folder, the paper figure's methods (SFL first), the ablations of the appendix
+# name, env in sfl, results folder, the paper figure's methods (SFL first), the ablations of the appendix and
+# the one they are compared with
 run_env() {
-    local name=$1 env=$2 folder=$3 main=$4 ablation=$5
+    local name=$1 env=$2 folder=$3 main=$4 ablation=$5 reference=${6:-sfl}
     echo "== $name" >&2
     sfl import-results "$SRC/$folder" --env "$env" --out "$WORK/$name" --json > "$WORK/$name-import.json"
     (
@@ -35,7 +36,7 @@ run_env() {
         sfl dominate $main $CI --json --plot "$OUT/$name-dominate.png" > "$OUT/data/$name-dominate.json"
         if [ -n "$ablation" ]; then
             # shellcheck disable=SC2086
-            sfl cvar sfl $ablation --compare sfl $CI --json --plot "$OUT/$name-ablation-cvar.png" \
+            sfl cvar sfl $ablation --compare "$reference" $CI --json --plot "$OUT/$name-ablation-cvar.png" \
                 > "$OUT/data/$name-ablation-cvar.json"
         fi
     )
@@ -43,7 +44,8 @@ run_env() {
 
 run_env jaxnav-single jaxnav sfl/data/eval/results/jaxnav-single \
     "sfl dr plr-maxmc plr-pvl plr-l1vl accel-maxmc robust-plr-maxmc robust-accel-maxmc perfect-regret" \
-    "sfl-peak-0.2 sfl-peak-0.4 sfl-peak-0.5 sfl-peak-0.6 sfl-peak-0.7 sfl-peak-0.8 sfl-peak-0.9 sfl-peak-0.99"
+    "sfl-peak-0.2 sfl-peak-0.4 sfl-peak-0.5 sfl-peak-0.6 sfl-peak-0.7 sfl-peak-0.8 sfl-peak-0.9 sfl-peak-0.99" \
+    sfl-peak-0.6
 run_env jaxnav-multi jaxnav-multi sfl/data/eval/results/jaxnav-multi \
     "sfl dr plr-maxmc plr-pvl accel-maxmc" ""
 run_env minigrid minigrid sfl/data/eval/results/minigrid \
@@ -51,5 +53,5 @@ run_env minigrid minigrid sfl/data/eval/results/minigrid \
 run_env xland xland xland/eval/data/results \
     "sfl dr plr" "sfl-uniform sfl-linear-0 sfl-linear-1"
 
-# python "$ROOT/experiments/paper-data/tables.py" --write
+python "$ROOT/experiments/paper-data/tables.py" --write
 echo "wrote $OUT" >&2

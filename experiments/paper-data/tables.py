@@ -12,6 +12,7 @@ A table sits between `<!-- table: ENV/KIND -->` (KIND one of `KINDS`) or `<!-- t
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import re
 import sys
@@ -24,29 +25,23 @@ ENVS = ("jaxnav-single", "jaxnav-multi", "minigrid", "xland")
 REFERENCE = "sfl"
 
 
+def _laptop_tables():
+    """experiments/laptop/tables.py, whose Markdown helpers these tables share."""
+    spec = importlib.util.spec_from_file_location("laptop_tables", Path(__file__).resolve().parents[1] / "laptop" / "tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_shared = _laptop_tables()
+_table, _interval = _shared._table, _shared._interval
+
+
 def load(name: str, root: Path = DATA) -> dict:
     path = root / "data" / f"{name}.json"
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: run experiments/paper-data/run.sh (see plots/paper-data/README.md)")
     return json.loads(path.read_text())
-
-
-def _row(cells) -> str:
-    return "| " + " | ".join(str(cell) for cell in cells) + " |"
-
-
-def _table(header, rows) -> str:
-    return "\n".join([_row(header), _row(["---"] * len(header)), *(_row(row) for row in rows)]) + "\n"
-
-
-def _interval(stats: dict, signed: bool = False) -> str:
-    value = stats["value"] if "value" in stats else stats["mean"]
-    sign = "+" if signed else ""
-    text = f"{value:{sign}.3f}"
-    if stats.get("ci") is not None:
-        low, high = stats["ci"]
-        text += f" [{low:{sign}.3f}, {high:{sign}.3f}]"
-    return text
 
 
 def _excludes_zero(stats: dict) -> int:
@@ -96,24 +91,43 @@ def _listed(values) -> str:
     return ", ".join(str(value) for value in values)
 
 
+def _grouped(pairs, total: int) -> str:
+    """[(key, names)] -> "α = 1, 2 (all 7); α = 5 (dr)": keys that share their names written together."""
+    groups = {}
+    for key, names in pairs:
+        groups.setdefault(tuple(names), []).append(key)
+    shown = lambda names: f"all {total}" if len(names) == total and total > 1 else _listed(names)
+    return "; ".join(f"α = {_listed(keys)} ({shown(names)})" for names, keys in groups.items())
+
+
 def above_baselines(report: dict, baselines=None) -> str:
-    """At which α < 100 every B − SFL interval is below 0 (SFL resolved above B), and where it is not."""
+    """At which α < 100 every B − reference interval is below 0 (the reference resolved above B), where it
+    is not, and where the reference is resolved below some B."""
+    reference = report["reference"]
     entries = [entry for entry in report["differences"] if baselines is None or entry["run"] in baselines]
     alphas = [alpha for alpha in report["runs"][0]["cvar"] if float(alpha) < 100]
-    resolved, open_, below = [], [], []
-    for alpha in alphas:
-        signs = {entry["run"]: _excludes_zero(entry["cvar"][alpha]) for entry in entries}
-        if all(sign < 0 for sign in signs.values()):
-            resolved.append(alpha)
-        else:
-            open_.append(f"{alpha} ({_listed(run for run, sign in signs.items() if sign >= 0)})")
-        below += [f"{run} at α={alpha}" for run, sign in signs.items() if sign > 0]
-    text = f"SFL above all {len(entries)} at α = {_listed(resolved)}" if resolved else "SFL above all at no α"
+    signs = {alpha: {entry["run"]: _excludes_zero(entry["cvar"][alpha]) for entry in entries} for alpha in alphas}
+    resolved = [alpha for alpha in alphas if all(sign < 0 for sign in signs[alpha].values())]
+    text = (f"{reference} above all {len(entries)} at α = {_listed(resolved)}" if resolved
+            else f"{reference} above all {len(entries)} at no α")
+    open_ = [(alpha, [run for run, sign in signs[alpha].items() if sign >= 0]) for alpha in alphas if alpha not in resolved]
     if open_:
-        text += f"; not resolved at α = {'; '.join(open_)}"
+        text += f"; not resolved at {_grouped(open_, len(entries))}"
+    below = [(alpha, [run for run, sign in signs[alpha].items() if sign > 0]) for alpha in alphas]
+    below = [(alpha, runs) for alpha, runs in below if runs]
     if below:
-        text += f"; SFL resolved *below* {_listed(below)}"
+        text += f"; {reference} resolved *below* at {_grouped(below, len(entries))}"
     return text
+
+
+def _per_alpha(pairs) -> str:
+    """[(α, name)] -> "sfl-linear-1 at every α < 100", or "a at α = 1, 2; b at α = 5"."""
+    names = {}
+    for alpha, name in pairs:
+        names.setdefault(name, []).append(alpha)
+    if len(names) == 1:
+        return f"{next(iter(names))} at every α < 100"
+    return "; ".join(f"{name} at α = {_listed(alphas)}" for name, alphas in names.items())
 
 
 def similar_at_100(report: dict) -> str:
@@ -140,6 +154,32 @@ def dominates(report: dict, baselines=None) -> str:
     rest = [f"{c['run']} {_interval(c['probability_of_improvement'])}" for c in comparisons if c["run"] not in above]
     text = f"P(SFL > B) above 1/2 (95 % CI) for {_listed(above) or 'none'}"
     return text + (f"; not for {_listed(rest)}" if rest else "")
+
+
+def identical(report: dict) -> list[str]:
+    """Pairs of runs whose per-seed CVaR is the same at every α (the same results under two names)."""
+    runs = report["runs"]
+    same = lambda one, two: all(one["cvar"][alpha]["per_seed"] == two["cvar"][alpha]["per_seed"] for alpha in one["cvar"])
+    return [f"{one['run']} = {two['run']}" for index, one in enumerate(runs) for two in runs[index + 1:] if same(one, two)]
+
+
+def best(report: dict, among=None) -> str:
+    """Which run has the highest CVaR at each α < 100 (among `among`), and whether the reference is resolved
+    above each other run (the report's differences are against it)."""
+    runs = [run for run in report["runs"] if among is None or run["run"] in among]
+    alphas = [alpha for alpha in runs[0]["cvar"] if float(alpha) < 100]
+    tops = [(alpha, max(runs, key=lambda run: run["cvar"][alpha]["mean"])["run"]) for alpha in alphas]
+    text = f"highest CVaR: {_per_alpha(tops)}. " + above_baselines(report, among)
+    twins = identical(report)
+    return text + (f"; identical results: {_listed(twins)}" if twins else "")
+
+
+def closest(report: dict) -> str:
+    """Which run's CVaR is nearest the reference's at each α < 100."""
+    alphas = [alpha for alpha in report["runs"][0]["cvar"] if float(alpha) < 100]
+    near = [(alpha, min(report["differences"], key=lambda entry: abs(entry["cvar"][alpha]["value"]))["run"])
+            for alpha in alphas]
+    return f"nearest {report['reference']}: {_per_alpha(near)}. " + above_baselines(report)
 
 
 def seeds(report: dict, method: str = REFERENCE) -> str:
@@ -170,10 +210,11 @@ CLAIMS = [
     ("Fig. 8a", "xland", "SFL outperforming both PLR and DR", "\"over five seeds\" (caption); 10 episodes per ruleset",
      lambda: above_baselines(load("xland-cvar")) + "; " + seeds(load("xland-cvar"))),
     ("App. (learnability peak)", "jaxnav-single", "a peak of 0.6 performs the best ... performance is poor when the "
-     "peak is at p=0.99", "none in the text", lambda: above_baselines(load("jaxnav-single-ablation-cvar"),
-                                                                     {"sfl-peak-0.99"})),
+     "peak is at p=0.99", "none in the text",
+     lambda: best(load("jaxnav-single-ablation-cvar"), {f"sfl-peak-{peak}" for peak in
+                                                       ("0.2", "0.4", "0.5", "0.7", "0.8", "0.9", "0.99", "0.6")})),
     ("App. (definitions)", "xland", "Linear(1) ... is the closest to SFL's performance on XLand", "none in the text",
-     lambda: above_baselines(load("xland-ablation-cvar"))),
+     lambda: closest(load("xland-ablation-cvar"))),
 ]
 
 

@@ -59,8 +59,8 @@ def _bootstrap(ci, samples: int, seed: int, method: str, stratified: bool):
 
 
 def _episodes(episodes) -> str:
-    """"10 episodes", or what imported results without a recorded count say."""
-    return "unrecorded episodes" if episodes is None else f"{episodes} episodes"
+    """"10 episodes per level", or what imported results without a recorded count say."""
+    return "episodes per level not recorded" if episodes is None else f"{episodes} episodes per level"
 
 
 def _missing(value) -> bool:
@@ -183,8 +183,8 @@ def cvar(
     level_set = inputs.load_levels(levels, runs, _warn, num_levels)
     episodes = inputs.episodes_of(runs, level_set, episodes, _warn)
     chosen = risk.validate_alphas(alphas or risk.default_alphas(runs[0].env_name))
-    stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {_episodes(episodes)} "
-                 f"per level; compiling ...", highlight=False, soft_wrap=True)
+    stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {_episodes(episodes)}; "
+                 f"compiling ...", highlight=False, soft_wrap=True)
     with progress_bar() as progress:
         report, tables = risk.evaluate(runs, level_set, chosen, episodes, _evaluation_progress(progress), bootstrap,
                                        reference)
@@ -213,7 +213,7 @@ def print_cvar(report: dict, count: int) -> None:
     _print_status(report["runs"])
     alphas = list(report["runs"][0]["cvar"])
     table = Table(title=f"CVaR of success on {count:,} levels of {report['levels']}, {_episodes(report['episodes'])} "
-                        f"per level ({_spread(report['runs'])})", header_style="bold")
+                        f"({_spread(report['runs'])})", header_style="bold")
     table.add_column("")
     for run in report["runs"]:
         table.add_column(run["run"], justify="right")
