@@ -582,7 +582,8 @@ def export_table(run, level_set, episodes: int) -> pa.Table:
     from sfl_cli.evaluate.results import levels_digest
 
     digest = levels_digest(level_set)
-    group = Group(run=run.label, method=run.method, level_ids=level_set.column("level_id"), success={}, returns={})
+    group = Group(run=Path(run.trained.path).name, method=run.method, level_ids=level_set.column("level_id"),
+                  success={}, returns={})  # the directory's name: a label such as RUN:seed=1 names no directory
     for seed in run.seeds:
         results = run.results(seed, level_set, episodes)
         if np.isnan(results.success["A"]).any():
