@@ -52,9 +52,9 @@ def cvar_figure(report: dict, path):
     curve.set_ylim(-0.02, 1.02)
     curve.grid(True, which="both", alpha=0.3)
     curve.legend(fontsize=8)
-    counted = ("episodes per level not recorded" if report["episodes"] is None
-               else f"over {report['episodes']} episodes per level")
-    curve.set_title(f"CVaR {counted} "
+    counted = ("CVaR, episodes per level not recorded" if report["episodes"] is None
+               else f"CVaR over {report['episodes']} episodes per level")
+    curve.set_title(f"{counted} "
                     f"({_spread(report['runs'][0]['mean_success'])})", fontsize=9)
     bars.set_xticks(range(len(labels)), labels, rotation=20, ha="right", fontsize=8)
     bars.set_ylabel("mean success")
