@@ -196,6 +196,11 @@ def episodes_of(runs: list, level_set, episodes: int, warn=lambda text: None) ->
     recorded); beside trained runs, the trained runs' `episodes`, with a warning for imported results of
     another count."""
     if isinstance(level_set, imported_results.ImportedLevels):
+        counts = {run.label: run.info.get("episodes") for run in runs}
+        if len(set(counts.values())) > 1:
+            listed = ", ".join(f"{label} {count or 'unrecorded'}" for label, count in counts.items())
+            warn(f"warning: the imported results count different episodes per level ({listed}): the comparison is "
+                 f"not episode-matched")
         return level_set.episodes
     for run in runs:
         if run.imported and run.info.get("episodes") != episodes:
