@@ -245,3 +245,13 @@ def test_round_trip_export_import_cvar(run_cli, tiny_minigrid_runs, eight_levels
     # a run that was never evaluated there has nothing to export
     code, _, err = run_cli("export-results", tiny_minigrid_runs["sfl"], *options, "--out", tmp_path / "none.csv")
     assert code == 1 and "run `sfl cvar` on them first" in err and not (tmp_path / "none.csv").exists()
+
+
+def test_imported_results_of_other_episode_counts_are_compared_with_a_warning(run_cli, tmp_path):
+    for name, episodes in (("ten", 10), ("five", 5)):
+        write_csv(tmp_path / f"{name}.csv", LONG, long_rows(name))
+        assert run_cli("import-results", tmp_path / f"{name}.csv", "--env", "minigrid", "--out", tmp_path / "out",
+                       "--level-set", "shared", "--episodes", episodes)[0] == 0
+    code, out, err = run_cli("cvar", tmp_path / "out" / "ten", tmp_path / "out" / "five", *ALPHAS, "--json")
+    assert code == 0 and "ten 10, five 5" in err and "not episode-matched" in err
+    assert cvar_means(json.loads(out), 1) == pytest.approx(CVAR)
