@@ -8,7 +8,8 @@
 # `sfl import-results` reads each env's CSVs into imported-results directories (in a temporary folder), then
 # `sfl cvar --ci 95 --compare sfl` and `sfl dominate --ci 95` write the --json data under
 # plots/paper-data/data/ and the figures as PNG under plots/paper-data/; the README's tables are made from
-# the JSON by experiments/paper-data/tables.py. No CSV is copied into the repository.
+# the JSON by experiments/paper-data/tables.py. No CSV is copied into the repository. Measured: 479 s to
+# 785 s for all four envs on this project's 2-core machine (shared with other work); reruns give the same files.
 set -euo pipefail
 if [ $# -ne 1 ] || [ ! -d "$1" ]; then
     echo "usage: $0 SRC (a local copy of the SFL paper's repository)" >&2
@@ -31,15 +32,16 @@ run_env() {
     (
         cd "$WORK/$name"
         # shellcheck disable=SC2086
-        sfl cvar $main --compare sfl $CI --json --plot "$OUT/$name-cvar.png" > "$OUT/data/$name-cvar.json"
+        sfl cvar $main --compare sfl $CI --json --plot "$OUT/$name-cvar.png" > "$WORK/$name-cvar.json"
         # shellcheck disable=SC2086
-        sfl dominate $main $CI --json --plot "$OUT/$name-dominate.png" > "$OUT/data/$name-dominate.json"
+        sfl dominate $main $CI --json --plot "$OUT/$name-dominate.png" > "$WORK/$name-dominate.json"
         if [ -n "$ablation" ]; then
             # shellcheck disable=SC2086
             sfl cvar sfl $ablation --compare "$reference" $CI --json --plot "$OUT/$name-ablation-cvar.png" \
-                > "$OUT/data/$name-ablation-cvar.json"
+                > "$WORK/$name-ablation-cvar.json"
         fi
     )
+    mv "$WORK/$name"-*cvar.json "$WORK/$name-dominate.json" "$OUT/data/"  # whole files only
 }
 
 run_env jaxnav-single jaxnav sfl/data/eval/results/jaxnav-single \
