@@ -3,7 +3,7 @@
 #
 #   experiments/paper-data/run.sh SRC
 #
-# SRC is a local copy of the paper's repository (github.com/amacrutherford/sampling-for-learnability), at
+# SRC is a local copy of the paper's repository (amacrutherford/sampling-for-learnability on GitHub), at
 # least its folders sfl/data/eval/results/ and xland/eval/data/results/. This script calls only the `sfl` CLI:
 # `sfl import-results` reads each env's CSVs into imported-results directories (in a temporary folder), then
 # `sfl cvar --ci 95 --compare sfl` and `sfl dominate --ci 95` write the --json data under
