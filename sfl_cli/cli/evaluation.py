@@ -16,7 +16,8 @@ from sfl_cli.cli.common import (app, bootstrap_seed_option, ci_method_option, pr
 from sfl_cli.errors import SflError
 
 RUNS_HELP = ("A run directory written by `sfl train` (all its seeds), or some of its seeds as RUN:seed=1 or "
-             "RUN:seed=0,2. Runs are labelled by directory name.")
+             "RUN:seed=0,2; or a directory of imported results written by `sfl import-results` (docs/import.md). "
+             "Runs are labelled by directory name.")
 LEVELS_HELP = ("Level set to evaluate on (Parquet, of the runs' env). Default: the env's 10,000 solvable levels "
                "shipped with sfl (minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet, "
                "xland-10k.parquet; the repository's levelsets/, installed as package data).")
@@ -55,6 +56,11 @@ def _bootstrap(ci, samples: int, seed: int, method: str, stratified: bool):
         raise SflError("--ci-method bca needs a statistic of one resampled sample, but cvar and dominate resample "
                        "seeds and levels together; use --ci-method percentile here (bca serves sfl eval)")
     return bootstrap
+
+
+def _episodes(episodes) -> str:
+    """"10 episodes per level", or what imported results without a recorded count say."""
+    return "episodes per level not recorded" if episodes is None else f"{episodes} episodes per level"
 
 
 def _missing(value) -> bool:
@@ -104,7 +110,8 @@ def _load(run_dirs, warn):
     runs = inputs.load_runs(run_dirs, warn)
     for line in inputs.status_warnings(runs):
         warn(line)
-    mismatch = run_files.version_warning([run.trained.path for run in runs], [run.label for run in runs])
+    trained = [run for run in runs if not run.imported]  # imported results record no versions
+    mismatch = run_files.version_warning([run.trained.path for run in trained], [run.label for run in trained]) if trained else None
     if mismatch is not None:
         warn(mismatch)
     return runs
@@ -191,9 +198,10 @@ def cvar(
     warned = []
     runs = _load(run_dirs, _warner(warned))
     level_set = inputs.load_levels(levels, runs, _warner(warned), num_levels)
+    episodes = inputs.episodes_of(runs, level_set, episodes, _warner(warned))
     chosen = risk.validate_alphas(alphas or risk.default_alphas(runs[0].env_name))
-    stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {episodes} episodes "
-                 f"per level; compiling ...", highlight=False, soft_wrap=True)
+    stderr.print(f"evaluating {len(runs)} run(s) on {len(level_set):,} levels of {level_set.path}, {_episodes(episodes)}; "
+                 f"compiling ...", highlight=False, soft_wrap=True)
     with progress_bar() as progress:
         report, tables = risk.evaluate(runs, level_set, chosen, episodes, _evaluation_progress(progress), bootstrap,
                                        reference)
@@ -221,8 +229,8 @@ def print_cvar(report: dict, count: int) -> None:
 
     _print_status(report["runs"])
     alphas = list(report["runs"][0]["cvar"])
-    table = Table(title=f"CVaR of success on {count:,} levels of {report['levels']}, {report['episodes']} episodes "
-                        f"per level ({_spread(report['runs'])})", header_style="bold")
+    table = Table(title=f"CVaR of success on {count:,} levels of {report['levels']}, {_episodes(report['episodes'])} "
+                        f"({_spread(report['runs'])})", header_style="bold")
     table.add_column("")
     for run in report["runs"]:
         table.add_column(run["run"], justify="right")
@@ -310,6 +318,7 @@ def dominate(
     warned = []
     runs = _load(run_dirs, _warner(warned))
     level_set = inputs.load_levels(levels, runs, _warner(warned), num_levels)
+    episodes = inputs.episodes_of(runs, level_set, episodes, _warner(warned))
     stderr.print(f"comparing {len(runs)} runs on {len(level_set):,} levels of {level_set.path}; compiling ...",
                  highlight=False, soft_wrap=True)
     with progress_bar() as progress:
@@ -375,6 +384,7 @@ def evaluate_test_set(
     _check_outputs(plot)
     warned = []
     runs = _load(run_dirs, _warner(warned))
+    inputs.trained_only(runs, "sfl eval")
     name, levels = testsets.load(inputs.common_env(runs), test_set)
     with progress_bar() as progress:
         report = _json_safe(testsets.evaluate(runs, name, levels, episodes, _evaluation_progress(progress), bootstrap))
