@@ -255,3 +255,24 @@ def test_imported_results_of_other_episode_counts_are_compared_with_a_warning(ru
     code, out, err = run_cli("cvar", tmp_path / "out" / "ten", tmp_path / "out" / "five", *ALPHAS, "--json")
     assert code == 0 and "ten 10, five 5" in err and "not episode-matched" in err
     assert cvar_means(json.loads(out), 1) == pytest.approx(CVAR)
+
+
+def test_report_takes_imported_results_as_cvar_does(run_cli, tmp_path):
+    """`sfl report` on imported results: the same CVaR and differences as `sfl cvar`, the runs marked
+    imported (no ledger, no test set, no curves), and nothing rolled out."""
+    out = tmp_path / "out"
+    assert run_cli("import-results", sfl_layout(tmp_path / "src"), "--env", "jaxnav", "--out", out,
+                   "--label", "my_method=mine")[0] == 0
+    options = (*ALPHAS, "--ci", 95, "--bootstrap-samples", 200, "--json")
+    code, out_cvar, err = run_cli("cvar", out / "sfl", out / "mine", "--compare", out / "sfl", *options)
+    assert code == 0, err
+    code, out_report, err = run_cli("report", out / "sfl", out / "mine", *options, "-o", tmp_path / "page.html")
+    assert code == 0, err
+    cvar, report = json.loads(out_cvar), json.loads(out_report)
+    assert [cvar_means(report["cvar"], run) for run in (0, 1)] == [cvar_means(cvar, run) for run in (0, 1)]
+    assert cvar_means(report["cvar"]) == pytest.approx(CVAR)
+    assert report["cvar"]["differences"] == cvar["differences"]
+    assert [row["stopped_by"] for row in report["runs"]] == ["imported", "imported"]
+    assert report["test_set"] is None and report["curves"] == {} and report["episodes"] is None
+    page = (tmp_path / "page.html").read_text()
+    assert "jaxnav/eval_4_envs" in page and "unrecorded episodes" in page

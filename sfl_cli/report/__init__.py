@@ -20,7 +20,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from sfl_cli import runs as run_files
+from sfl_cli import provenance as provenance_of_installed, runs as run_files
 from sfl_cli.errors import SflError
 
 CURVE_METRICS = ("test_success", "mean_return")
@@ -44,7 +44,9 @@ def _json_safe(value):
 
 
 def _run_dir(run) -> Path | None:
-    """The directory a run was read from (None for an input without one)."""
+    """The trained run's directory (None for imported results, which hold no metrics, config or status)."""
+    if run.imported:
+        return None
     path = getattr(getattr(run, "trained", None), "path", None)
     return None if path is None else Path(path)
 
@@ -56,11 +58,12 @@ def _full_status(run) -> dict:
 
 
 def stopped_by(status: dict) -> str:
-    """Why a run's training ended: "finished" (all its updates), "step budget", "time budget", "stopped"
-    (another reason, e.g. a kill caught in time) or "unfinished" (no final status: killed, or still running)."""
+    """Why a run's training ended: "finished" (all its updates), "imported" (results trained elsewhere),
+    "step budget", "time budget", "stopped" (another reason, e.g. a kill caught in time) or "unfinished" (no
+    final status: killed, or still running)."""
     state = status.get("state")
-    if state == "finished":
-        return "finished"
+    if state in ("finished", "imported"):  # imported results: trained elsewhere, not known here
+        return state
     if state != "stopped":
         return "unfinished" if state is not None else "unknown"
     from sfl_cli.plan import parse_duration
@@ -79,7 +82,7 @@ def run_rows(runs) -> list[dict]:
     rows = []
     for run in runs:
         status = _full_status(run)
-        rows.append({"run": run.label, "path": str(_run_dir(run) or ""), "method": run.trained.method,
+        rows.append({"run": run.label, "path": str(_run_dir(run) or getattr(run, "path", "")), "method": run.method,
                      "env": run.env_name, "seeds": run.seeds, "state": status.get("state"),
                      "stopped_by": stopped_by(status), "updates_done": status.get("updates_done"),
                      "updates_total": status.get("updates_total"), "step_budget": status.get("step_budget"),
@@ -114,16 +117,17 @@ def config_differences(runs) -> list[dict]:
 
 
 def level_set_params(level_set) -> dict:
-    return dict(level_set.metadata.get("env_params") or {})
+    """The level set's env parameters ({} for imported results' level set, known by name only)."""
+    return dict((getattr(level_set, "metadata", None) or {}).get("env_params") or {})
 
 
 def _config(run) -> dict:
-    return getattr(run.trained, "config", None) or {}
+    return {} if run.imported else getattr(run.trained, "config", None) or {}
 
 
 def run_env_params(run) -> dict:
     """The env parameters a run trained with ({} for an input that does not say)."""
-    trainer = getattr(run.trained, "trainer", None)
+    trainer = None if run.imported else getattr(run.trained, "trainer", None)
     return {} if trainer is None else trainer.env.params_to_dict(trainer.env_params)
 
 
@@ -264,7 +268,7 @@ def headline(cvar_report: dict, dominate_report: dict | None) -> list[dict]:
 def provenance(command: list[str] | None, runs) -> dict:
     from importlib import metadata
 
-    packages = run_files.package_versions()
+    packages = provenance_of_installed.versions()
     for name in REPORT_PACKAGES:
         try:
             packages[name] = metadata.version(name)
@@ -303,9 +307,10 @@ def build(texts: list[str], levels=None, num_levels: int | None = None, episodes
     env = inputs.common_env(runs)
     warnings += inputs.status_warnings(runs)
     level_set = inputs.load_levels(levels, runs, warnings.append, num_levels)
+    episodes = inputs.episodes_of(runs, level_set, episodes, warnings.append)
     warnings += distribution_warnings(runs, level_set) + one_seed_warnings(runs, bootstrap)
     chosen = risk.validate_alphas(alphas or risk.default_alphas(env))
-    log(f"report on {len(runs)} run(s), {len(level_set):,} levels of {level_set.path}, {episodes} episodes per level "
+    log(f"report on {len(runs)} run(s), {len(level_set):,} levels of {level_set.path}, {episodes or 'unrecorded'} episodes per level "
         f"(cached results reused)")
     cvar_report, _ = risk.evaluate(runs, level_set, chosen, episodes, track, bootstrap,
                                    reference if len(runs) > 1 else None)
@@ -314,6 +319,8 @@ def build(texts: list[str], levels=None, num_levels: int | None = None, episodes
         ordered = [runs[reference]] + [run for index, run in enumerate(runs) if index != reference]
         dominate_report = domination.compare(ordered, level_set, episodes, track, bootstrap)
     test_report = None
+    if any(run.imported for run in runs):  # no policy to roll out on the test levels
+        test_set = "none"
     if test_set != "none" and (test_set is not None or envs.env_class(env).default_test_set is not None):
         name, test_levels = testsets.load(env, test_set)
         test_report = testsets.evaluate(runs, name, test_levels, episodes, track, bootstrap)

@@ -130,7 +130,7 @@ def _seeds(seeds, path) -> str:
 def header(report: dict) -> str:
     return (f"<h1>{esc(report['title'])}</h1>"
             f'<p class="meta">{len(report["runs"])} run(s) of <b>{esc(report["env"])}</b>, evaluated on '
-            f'{report["num_levels"]:,} levels of <code>{esc(report["levels"])}</code>, {report["episodes"]} episodes '
+            f'{report["num_levels"]:,} levels of <code>{esc(report["levels"])}</code>, {report["episodes"] or "unrecorded"} episodes '
             f'per level. Intervals: {esc(report["interval"])}. Baseline: <b>{esc(report["baseline"])}</b>. '
             f'Made {esc(report["provenance"]["date"])} by sfl {esc(report["provenance"]["sfl_version"])}; '
             f"this page: {SIZE_MARK}, self-contained.</p>")
@@ -211,7 +211,7 @@ def cvar_section(report: dict) -> str:
             + figure(evaluation.cvar_figure, cvar, "CVaR of success against alpha, and mean success per run",
                      "CVaR(α): mean pass-B success on the worst α % of levels by pass A (paper §6); α = 100 is the "
                      "mean success")
-            + table(head, rows, f"{cvar['num_levels']:,} levels, {cvar['episodes']} episodes per level; "
+            + table(head, rows, f"{cvar['num_levels']:,} levels, {cvar['episodes'] or 'unrecorded'} episodes per level; "
                                 f"{esc(report['interval'])}"))
     if cvar.get("differences"):
         diffs = cvar["differences"]
