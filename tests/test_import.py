@@ -274,5 +274,6 @@ def test_report_takes_imported_results_as_cvar_does(run_cli, tmp_path):
     assert report["cvar"]["differences"] == cvar["differences"]
     assert [row["stopped_by"] for row in report["runs"]] == ["imported", "imported"]
     assert report["test_set"] is None and report["curves"] == {} and report["episodes"] is None
+    assert [line for line in report["warnings"] if line.startswith("imported results: sfl, mine record no compute")]
     page = (tmp_path / "page.html").read_text()
     assert "jaxnav/eval_4_envs" in page and "unrecorded episodes" in page

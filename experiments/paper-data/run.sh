@@ -8,7 +8,8 @@
 # `sfl import-results` reads each env's CSVs into imported-results directories (in a temporary folder), then
 # `sfl cvar --ci 95 --compare sfl` and `sfl dominate --ci 95` write the --json data under
 # plots/paper-data/data/ and the figures as PNG under plots/paper-data/; the README's tables are made from
-# the JSON by experiments/paper-data/tables.py. No CSV is copied into the repository. Measured: 479 s to
+# the JSON by experiments/paper-data/tables.py, and `sfl report` one page per env, plots/paper-data/ENV-report.html
+# (the same statistics, from the same imported results). No CSV is copied into the repository. Measured: 479 s to
 # 785 s for all four envs on this project's 2-core machine (shared with other work); reruns give the same files.
 set -euo pipefail
 if [ $# -ne 1 ] || [ ! -d "$1" ]; then
@@ -40,6 +41,8 @@ run_env() {
             sfl cvar sfl $ablation --compare "$reference" $CI --json --plot "$OUT/$name-ablation-cvar.png" \
                 > "$WORK/$name-ablation-cvar.json"
         fi
+        # shellcheck disable=SC2086
+        sfl report $main --baseline sfl $CI -o "$OUT/$name-report.html" --json > "$WORK/$name-report.json"
     )
     mv "$WORK/$name"-*cvar.json "$WORK/$name-dominate.json" "$OUT/data/"  # whole files only
 }

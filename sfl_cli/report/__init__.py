@@ -145,6 +145,15 @@ def distribution_warnings(runs, level_set) -> list[str]:
     return lines
 
 
+def imported_warnings(runs) -> list[str]:
+    """One line when some runs are imported results: nothing here says what they were trained with."""
+    imported = [run.label for run in runs if run.imported]
+    if not imported:
+        return []
+    return [f"imported results: {', '.join(imported)} record no compute ledger, training config or level "
+            f"distribution; equal compute and matching training levels cannot be checked here (see their source)"]
+
+
 def one_seed_warnings(runs, bootstrap) -> list[str]:
     single = [run.label for run in runs if len(run.seeds) == 1]
     if not single:
@@ -308,7 +317,7 @@ def build(texts: list[str], levels=None, num_levels: int | None = None, episodes
     warnings += inputs.status_warnings(runs)
     level_set = inputs.load_levels(levels, runs, warnings.append, num_levels)
     episodes = inputs.episodes_of(runs, level_set, episodes, warnings.append)
-    warnings += distribution_warnings(runs, level_set) + one_seed_warnings(runs, bootstrap)
+    warnings += distribution_warnings(runs, level_set) + one_seed_warnings(runs, bootstrap) + imported_warnings(runs)
     chosen = risk.validate_alphas(alphas or risk.default_alphas(env))
     log(f"report on {len(runs)} run(s), {len(level_set):,} levels of {level_set.path}, {episodes or 'unrecorded'} episodes per level "
         f"(cached results reused)")
