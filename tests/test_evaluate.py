@@ -328,7 +328,10 @@ def test_evaluations_report_what_each_run_did(run_cli, tiny_minigrid_runs, level
         {"updates_done": 200, "updates_total": 200, "state": "finished", "total_env_steps": 1200, "wall_seconds": 30.0}]
     warnings = [line for line in err.splitlines() if line.startswith("warning")]
     assert len(warnings) == 3, err
-    assert "dr is stopped at 31 of 200 updates" in warnings[0] and "differ by more than 10%" in warnings[1]
+    # the warning names the update of the parameters evaluated (the fixture's last checkpoint, update 4), not
+    # the faked status.json's 31
+    assert "dr is stopped at 4 of 200 updates" in warnings[0] and "differ by more than 10%" in warnings[1]
+    assert report["runs"][0]["params_update"] == 4
     assert "more than the 16 levels" in warnings[2]
     code, out, _ = run_cli("cvar", stopped, finished, "--levels", level_file, "--alpha", 100)
     assert code == 0 and "31 / 200" in out and "stopped" in out and "1,200" in out

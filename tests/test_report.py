@@ -96,19 +96,27 @@ def check_numbers(spans, cells, report) -> int:
     return len(spans)
 
 
+def without_warnings(printed: dict, report: dict) -> dict:
+    """A command's --json without its `warnings`, each of which the report lists too (in its one list)."""
+    warned = printed.pop("warnings", [])
+    assert {line.removeprefix("warning: ") for line in warned} <= set(report["warnings"]), warned
+    return printed
+
+
 def test_json_is_what_the_other_commands_print(made, copies):
     _, report, _ = made
     runs = (copies["dr"], copies["sfl"])
     code, out, err = cli("cvar", *runs, *LEVELS, *CI, "--compare", runs[0], "--json")
     assert code == 0, err
-    assert report["cvar"] == json.loads(out)
+    assert report["cvar"] == without_warnings(json.loads(out), report)
     assert "differences" in report["cvar"] and report["cvar"]["runs"][0]["mean_success"]["ci_level"] == 95
     code, out, err = cli("dominate", *runs, *LEVELS, *CI, "--json")
     assert code == 0, err
-    assert report["dominate"] == json.loads(out)
+    assert report["dominate"] == without_warnings(json.loads(out), report)
     code, out, err = cli("eval", *runs, "--episodes", "2", *CI, "--json")
     assert code == 0, err
-    assert report["test_set"] == json.loads(out) and report["test_set"]["test_set"] == "holdout"
+    assert report["test_set"] == without_warnings(json.loads(out), report)
+    assert report["test_set"]["test_set"] == "holdout"
     for x in ("total_env_steps", "wall_seconds"):  # the tiny runs log no test_success (eval.every = 0)
         code, out, err = cli("curves", *runs, "--metric", "mean_return", "--x", x, *CI, "--json")
         assert code == 0, err
@@ -274,7 +282,7 @@ def test_one_run_has_no_comparison_sections(made, copies, tmp_path):
 def test_config_differences_leave_out_versions_and_history():
     from types import SimpleNamespace
 
-    run = lambda config: SimpleNamespace(trained=SimpleNamespace(config=config))
+    run = lambda config: SimpleNamespace(trained=SimpleNamespace(config=config), imported=False)
     first = {"ppo": {"lr": 1e-3, "epochs": 1}, "history": [{"from_update": 1}], "versions": {"jax": "1"}, "b": [1, 2]}
     second = {"ppo": {"lr": 3e-4, "epochs": 1}, "history": [], "versions": {"jax": "2"}, "b": [1], "c": "x"}
     assert reporting.config_differences([run(first), run(second)]) == [
