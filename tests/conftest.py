@@ -75,3 +75,16 @@ def tiny_minigrid_runs(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("runs")
     return {"dr": train_tiny(root / "dr", "minigrid", "dr", seeds=2), "sfl": train_tiny(root / "sfl", "minigrid", "sfl")}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs_in_the_slow_tier(request):
+    """In the slow tier (one process compiling every method on every env for half an hour), drop JAX's
+    compiled programs after each test module: a slow-tier run on 2026-12-17 segfaulted inside XLA's
+    compiler 27 minutes in, in a test that passes on its own."""
+    yield
+    if request.config.getoption("markexpr") == "slow":
+        import gc
+
+        jax.clear_caches()
+        gc.collect()
