@@ -15,7 +15,7 @@ from typing import Any
 
 from sfl_cli.errors import SflError
 
-PRESETS = ("paper", "paper-table", "cpu")
+PRESETS = ("paper", "paper-table", "laptop", "cpu")
 NULLABLE = ("ppo.chunk_steps", "probe.every", "run.step_budget")  # keys whose value may be null (`--set KEY=null`)
 # ppo.anneal_on: what the linear learning-rate anneal counts. `optimizer_steps` (JaxUED's behaviour): optax's step
 # count, which a robust method's no-gradient update restores with the rest of the train state, so robust PLR

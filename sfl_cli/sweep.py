@@ -5,6 +5,7 @@ pool of processes or by SLURM through submitit (docs/sweeps.md).
     EXP/runs/NAME/     each run's directory (the one run-directory format, `sfl_cli.runs`)
     EXP/logs/NAME.log  the stdout and stderr of every `sfl train` of the run
     EXP/steps/NAME/, EXP/time/NAME/  with `snapshots = true`: a copy of the run at each budget it reached
+    EXP/steps-0.25/NAME/, ...        with `snapshots = [0.25, 0.5, 1]`: copies at those fractions of each budget
     EXP/slurm/         submitit's job files (slurm executor)
 
 Every run is a plain `sfl train` process: a new run is started with `--out`, an unfinished one (killed,
@@ -37,7 +38,7 @@ from sfl_cli.errors import SflError
 SWEEP_FILE = "sweep.json"
 EXECUTORS = ("local", "slurm")
 SWEEP_KEYS = {"out": "the experiment directory", "executor": "local or slurm", "concurrent": "local runs at once",
-              "snapshots": "copy each run at each budget it reaches", "compilation_cache": "JAX's cache directory"}
+              "snapshots": "copy each run at (fractions of) each budget", "compilation_cache": "JAX's cache directory"}
 SELECT_KEYS = ("env", "method", "score", "name")  # what --only selects runs by
 GRID_KEYS = {"envs", "methods", "score", "preset", "seeds", "seed_groups", "updates", "step_budget", "time_budget",
              "set", "variants", "budgets", "exclude", "cells", "name", "snapshots"}
@@ -66,29 +67,46 @@ class Run:
     step_budget: int | None = None
     time_budget: str | None = None
     sets: tuple[tuple[str, str], ...] = ()
-    snapshots: bool = False
+    snapshots: tuple[float, ...] = ()  # the fractions of each budget at which the run is copied (1: the whole)
 
     def record(self) -> dict:
         data = dataclasses.asdict(self)
         data["sets"] = dict(self.sets)
+        data["snapshots"] = list(self.snapshots)
         return data
 
     def kinds(self) -> tuple[str, ...]:
         """The budgets the run has, as snapshot directories: "steps", "time"."""
         return tuple(kind for kind, budget in zip(BUDGET_KINDS, (self.step_budget, self.time_budget)) if budget)
 
+    def stops(self) -> list[tuple[str, str, float]]:
+        """[(snapshot directory, budget kind, fraction)], each kind's in increasing fraction: "steps-0.25" for
+        a quarter of the step budget, "steps" for the whole of it."""
+        return [(kind if fraction == 1 else f"{kind}-{fraction:g}", kind, fraction)
+                for kind in self.kinds() for fraction in self.snapshots]
+
+    def budget_args(self, step_fraction: float | None, time_fraction: float | None) -> list[str]:
+        """--step-budget / --time-budget at these fractions of the run's budgets (None: no such budget)."""
+        from sfl_cli.plan import parse_duration
+
+        args = []
+        if self.step_budget is not None and step_fraction is not None:
+            args += ["--step-budget", str(round(self.step_budget * step_fraction))]
+        if self.time_budget and time_fraction is not None:
+            args += ["--time-budget", self.time_budget if time_fraction == 1 else
+                     f"{parse_duration(self.time_budget) * time_fraction:g}s"]
+        return args
+
     def train_args(self, run_dir) -> list[str]:
-        """`sfl train` arguments that start this run in `run_dir`."""
+        """`sfl train` arguments that start this run in `run_dir` (with snapshots, to its first stops)."""
         args = ["train", "--env", self.env, "--method", self.method, "--preset", self.preset,
                 "--seed", str(self.seed), "--seeds", str(self.seeds), "--out", str(run_dir)]
         if self.score is not None:
             args += ["--score", self.score]
         if self.updates is not None:
             args += ["--updates", str(self.updates)]
-        if self.step_budget is not None:
-            args += ["--step-budget", str(self.step_budget)]
-        if self.time_budget:
-            args += ["--time-budget", self.time_budget]
+        first = self.snapshots[0] if self.snapshots else 1
+        args += self.budget_args(first, first)
         for key, value in self.sets:
             args += ["--set", f"{key}={value}"]
         return args
@@ -159,6 +177,18 @@ def _step_budget(value, where: _Where, key: str = "step_budget") -> int | None:
     return int(value)
 
 
+def _snapshots(value, where: _Where) -> tuple[float, ...]:
+    """`snapshots`: false (none), true (at each whole budget) or fractions of each budget, e.g. [0.25, 0.5, 1]
+    (the whole budget is always among them)."""
+    if isinstance(value, bool):
+        return (1.0,) if value else ()
+    if not isinstance(value, list) or not value or not all(
+            isinstance(f, (int, float)) and not isinstance(f, bool) and 0 < f <= 1 for f in value):
+        raise where.error(f"snapshots must be true, false or a list of fractions of each budget in (0, 1], e.g. "
+                          f"[0.25, 0.5, 1]; got {value!r}", "snapshots")
+    return tuple(sorted({float(f) for f in value} | {1.0}))
+
+
 def _time_budget(value, where: _Where, key: str = "time_budget") -> str | None:
     from sfl_cli.plan import parse_duration
 
@@ -225,9 +255,7 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
     concurrent = concurrent if concurrent is not None else settings.get("concurrent")
     if concurrent is not None and (isinstance(concurrent, bool) or not isinstance(concurrent, int) or concurrent < 1):
         raise where.error(f"concurrent must be a positive number of runs, got {concurrent!r}", "concurrent")
-    snapshots = settings.get("snapshots", False)
-    if not isinstance(snapshots, bool):
-        raise where.error(f"snapshots must be true or false, got {snapshots!r}", "snapshots")
+    snapshots = _snapshots(settings.get("snapshots", False), where)
     slurm = data.get("slurm", {})
     _check_keys(slurm, SLURM_KEYS, where, "[slurm]", "slurm")
     grids = data.get("grid")
@@ -282,9 +310,7 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
             _check_keys(cell, {"match", *RUN_KEYS}, where, "[[grid.cells]]", "cells")
             _check_keys(cell.get("match", {}), MATCH_KEYS, where, "a cell's match", "match")
         template = grid.get("name")
-        grid_snapshots = grid.get("snapshots", snapshots)
-        if not isinstance(grid_snapshots, bool):
-            raise where.error(f"snapshots must be true or false, got {grid_snapshots!r}", "snapshots")
+        grid_snapshots = _snapshots(grid["snapshots"], where) if "snapshots" in grid else snapshots
         grid_runs = []
         for env, method, group, (variant, variant_sets), budget in itertools.product(
                 env_list, method_list, groups, variants.items(), budgets):
@@ -360,6 +386,9 @@ def record(sweep: Sweep, write: bool = True) -> list[Run]:
     (SflError, with the difference), new runs may be added. Writes EXP/sweep.json (all runs) when `write`."""
     path = sweep.out / SWEEP_FILE
     stored = runs.read_json(path)["runs"] if path.exists() else {}
+    for data in stored.values():  # recorded before snapshots took fractions: true or false
+        if isinstance(data.get("snapshots"), bool):
+            data["snapshots"] = [1.0] if data["snapshots"] else []
     for run in sweep.runs:
         if run.name in stored and stored[run.name] != run.record():
             old, new = stored[run.name], run.record()
@@ -393,6 +422,15 @@ def stopped_by(status: dict) -> str | None:
     return "time" if status.get("time_budget") else None
 
 
+def snapshot_labels(record: dict) -> list[str]:
+    """The snapshot directories a stored run (sweep.json's record) may have, in stop order; runs recorded
+    before fractions existed stored snapshots as true or false."""
+    fractions = record.get("snapshots")
+    fractions = (1.0,) if fractions is True else tuple(fractions or ())
+    kinds = [kind for kind, key in zip(BUDGET_KINDS, ("step_budget", "time_budget")) if record.get(key)]
+    return [kind if fraction == 1 else f"{kind}-{fraction:g}" for kind in kinds for fraction in fractions]
+
+
 def snapshot_path(out: Path, kind: str, name: str) -> Path:
     return Path(out) / kind / name
 
@@ -414,23 +452,52 @@ def next_step(run: Run, out: Path, act: bool = True) -> tuple[list[str], str] | 
         return ["train", "--resume", str(directory)], f"resume ({status.get('state', 'killed')})"
     if not run.snapshots:
         return None
-    reached = set(run.kinds() if reason == "updates" else (reason,))
-    for kind in reached:
-        if act and not snapshot_path(out, kind, run.name).exists():
-            snapshot(directory, snapshot_path(out, kind, run.name))
-    missing = [kind for kind in run.kinds() if kind not in reached and not snapshot_path(out, kind, run.name).exists()]
-    if not missing:
+    # Each stop is given to `sfl train` as a budget, so the run stops at every one: the stops it has met are
+    # those whose budget its status has reached (all of them once it has finished its updates).
+    spent = {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
+    whole = {"steps": run.step_budget, "time": _seconds(run.time_budget)}
+    pending: dict[str, float] = {}
+    labels = []
+    for label, kind, fraction in run.stops():
+        if snapshot_path(out, label, run.name).exists():
+            continue
+        if reason == "updates" or spent[kind] >= fraction * whole[kind] * (1 - 1e-9):
+            if act:
+                snapshot(directory, snapshot_path(out, label, run.name))
+        elif kind not in pending:
+            pending[kind] = fraction
+            labels.append(label)
+    if not pending:
         return None
-    remove = ["--step-budget", "0"] if missing[0] == "time" else ["--time-budget", ""]
-    return ["train", "--resume", str(directory), *remove], f"resume to the {missing[0]} budget"
+    args = run.budget_args(pending.get("steps"), pending.get("time"))
+    if "steps" in run.kinds() and "steps" not in pending:
+        args += ["--step-budget", "0"]
+    if "time" in run.kinds() and "time" not in pending:
+        args += ["--time-budget", ""]
+    return ["train", "--resume", str(directory), *args], f"resume to the {' and '.join(labels)} budget" + "s" * (
+        len(labels) > 1)
+
+
+def _seconds(budget: str | None) -> float | None:
+    from sfl_cli.plan import parse_duration
+
+    return parse_duration(budget) if budget else None
+
+
+SNAPSHOT_FILE = "snapshot.json"  # in each copy: when it was taken and the machine's load average then
 
 
 def snapshot(directory: Path, target: Path) -> None:
-    """A copy of a run directory, appearing whole or not at all."""
+    """A copy of a run directory, appearing whole or not at all, with SNAPSHOT_FILE."""
+    import datetime
+
     partial = target.with_name(f".{target.name}.partial")
     shutil.rmtree(partial, ignore_errors=True)
     target.parent.mkdir(parents=True, exist_ok=True)
     shutil.copytree(directory, partial)
+    load = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    runs.write_json(partial / SNAPSHOT_FILE, {"taken_at": datetime.datetime.now(datetime.timezone.utc).isoformat(
+        timespec="seconds"), "load_average": load, "cores": os.cpu_count()})
     os.replace(partial, target)
 
 
@@ -439,13 +506,16 @@ def command_line(args: list[str]) -> str:
 
 
 def select(sweep: Sweep, only: list[str]) -> list[Run]:
-    """The runs matching every KEY=VALUE of `only` (env, method, score or name); SflError when none does."""
+    """The runs matching every KEY=VALUE of `only` (env, method, score or name; VALUE may be a shell pattern,
+    e.g. name=minigrid-60walls-*); SflError when none does."""
+    import fnmatch
+
     chosen = sweep.runs
     for pair in only:
         key, sep, value = pair.partition("=")
         if not sep or key not in SELECT_KEYS:
             raise SflError(f"--only expects KEY=VALUE with KEY one of {', '.join(SELECT_KEYS)}, got {pair!r}")
-        chosen = [run for run in chosen if str(getattr(run, key)) == value]
+        chosen = [run for run in chosen if fnmatch.fnmatchcase(str(getattr(run, key)), value)]
     if not chosen:
         raise SflError(f"no run of {sweep.spec_path} matches --only {' '.join(only)}")
     return chosen
@@ -690,7 +760,8 @@ def status(out) -> list[dict]:
         rows.append({"name": name, "state": state, "updates_done": data.get("updates_done"),
                      "updates_total": data.get("updates_total"), "total_env_steps": data.get("total_env_steps"),
                      "wall_seconds": data.get("wall_seconds"), "stopped_by": stopped_by(data),
-                     "snapshots": [kind for kind in BUDGET_KINDS if snapshot_path(out, kind, name).exists()],
+                     "snapshots": [label for label in snapshot_labels(stored[name])
+                                   if snapshot_path(out, label, name).exists()],
                      "env": stored[name]["env"], "method": stored[name]["method"],
                      "job_id": jobs.get(name), "log": str(log_path(out, name))})
     return rows

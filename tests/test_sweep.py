@@ -60,6 +60,10 @@ def test_the_grid_expands_into_named_runs_with_their_commands(tmp_path):
                                    "--seeds", "1", "--out", "D", "--updates", "7", "--step-budget", "1000000",
                                    "--set", "eval.every=0", "--set", "sfl.buffer_size=4"]
     assert sweep.runs[1].train_args("D")[7:11] == ["--seed", "1", "--seeds", "1"]
+    assert [run.name for run in sweeps.select(sweep, ["name=minigrid-dr-*"])] == ["minigrid-dr-s0", "minigrid-dr-s1"]
+    assert [run.name for run in sweeps.select(sweep, ["name=*-s0", "method=sfl"])] == ["minigrid-sfl-s0"]
+    with pytest.raises(SflError, match="no run of .* matches --only name=jaxnav-\\*"):
+        sweeps.select(sweep, ["name=jaxnav-*"])
     # seed groups: one program per group; variants and budgets name their runs; a template renames them
     text = """[sweep]\nout = "x"\n[grid]\nenvs = ["jaxnav"]\nmethods = ["plr"]\nscore = "learnability"
 seed_groups = [[0, 1, 2], [3, 4, 5]]\nvariants = { fast = { "ppo.lr" = 1e-3 }, slow = { ppo = { lr = 1e-4 } } }
@@ -136,11 +140,36 @@ updates = 10\nstep_budget = 300\ntime_budget = "5s"
         assert json.loads((exp / "steps" / name / "status.json").read_text())["updates_done"] == 3
         assert json.loads((exp / "time" / name / "status.json").read_text())["updates_done"] == 5
     log = sweeps.log_path(exp, "minigrid-dr").read_text()
-    assert f"# resume to the time budget: sfl train --resume {exp}/runs/minigrid-dr --step-budget 0" in log
+    assert f"# resume to the time budget: sfl train --resume {exp}/runs/minigrid-dr --time-budget 5s --step-budget 0" \
+        in log
     code, out, _ = run_cli("sweep", "status", exp, "--json")
     assert [(row["stopped_by"], row["snapshots"]) for row in json.loads(out)] == [("time", ["steps", "time"])] * 2 + [
         ("steps", ["steps"])]  # a run with a step budget only is copied at it
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 3
+
+
+def test_snapshots_at_fractions_of_each_budget(tmp_path, run_cli, fake_train):
+    # 100 env steps and 1 s per update: half the step budget (400) is reached at update 2, half the time budget
+    # (6 s) at 3, the step budget at 4, the time budget at 6; each is a stop, so each copy is taken exactly there
+    text = """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
+updates = 10\nstep_budget = 400\ntime_budget = "6s"\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    done = {label: json.loads((exp / label / "minigrid-dr" / "status.json").read_text())["updates_done"]
+            for label in ("steps-0.5", "time-0.5", "steps", "time")}
+    assert done == {"steps-0.5": 2, "time-0.5": 3, "steps": 4, "time": 6}
+    log = sweeps.log_path(exp, "minigrid-dr").read_text()
+    assert f"--out {exp}/runs/minigrid-dr --updates 10 --step-budget 200 --time-budget 3s\n" in log  # the first stops
+    assert f"# resume to the steps and time-0.5 budgets: sfl train --resume {exp}/runs/minigrid-dr --step-budget " \
+           f"400 --time-budget 3s\n" in log
+    taken = json.loads((exp / "time-0.5" / "minigrid-dr" / sweeps.SNAPSHOT_FILE).read_text())
+    assert len(taken["load_average"]) == 3 and taken["cores"] >= 1 and taken["taken_at"].endswith("+00:00")
+    row = json.loads(run_cli("sweep", "status", exp, "--json")[1])[0]
+    assert row["snapshots"] == ["steps-0.5", "steps", "time-0.5", "time"]
+    bad = write(tmp_path, text.replace("[0.5]", "[0, 0.5]"))
+    code, _, err = run_cli("sweep", bad)
+    assert code != 0 and "snapshots must be true, false or a list of fractions of each budget in (0, 1]" in err
 
 
 @pytest.mark.parametrize("text, expected", [

@@ -28,7 +28,8 @@ def sweep(
     dry_run: bool = typer.Option(False, "--dry-run", help="List every run and the `sfl train` command it needs next "
                                  "(start, resume, or none: done); start and write nothing."),
     only: list[str] = typer.Option([], "--only", metavar="KEY=VALUE", help="Run only the runs matching KEY=VALUE "
-                                   "(env, method, score or name; repeatable: all must match); the rest wait."),
+                                   "(env, method, score or name; VALUE may be a shell pattern, e.g. name='minigrid-60walls-*'; "
+                                   "repeatable: all must match); the rest wait."),
     wait: bool = typer.Option(False, "--wait", help="slurm: wait until every job has ended, then print the status "
                               "(default: print the job ids and return; watch with `sfl sweep status DIR`)."),
     as_json: bool = typer.Option(False, "--json", help="Print the status rows (with --dry-run: the runs and their "

@@ -57,6 +57,15 @@ class JaxNav(base.Environment):
                 "probe.levels": 64, "probe.every": 100},
         # PLR scores a level only from completed episodes (paper §2.2 and JaxUED): its cpu rollouts cover an episode limit.
         "cpu:plr": {"ppo.num_steps": 512},
+        # The paper's regime at laptop scale (docs/train.md#laptop): the paper's levels (fill 0.6), the published
+        # rollouts (512 steps, beyond the 500-step episode limit, so PLR scores every level), 1/8 of the published
+        # envs, and every count of levels scaled by the same 1/8, so that SFL's scoring-to-training env steps per
+        # update (625 levels x 1000 steps / 50 updates over 32 x 512: 0.76) and its buffer's share of the scored
+        # levels (2 %) are the published ones. A small network and a larger step size: learning per CPU second.
+        "laptop": {"ppo.num_envs": 32, "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "network.hidden_size": 64,
+                   "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 625, "sfl.buffer_size": 12,
+                   "sfl.score_batch": 625, "plr.capacity": 500, "eval.every": 50, "probe.levels": 32,
+                   "probe.every": 50},
     }
     # JaxNav's maps (one file): the single-robot ones read as `jaxnav` levels, the multi-robot ones as the
     # file's `jaxnav-multi`; either serves a `jaxnav` or a `jaxnav-multi` policy (each robot is an actor).

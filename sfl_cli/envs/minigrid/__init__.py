@@ -49,6 +49,14 @@ class MinigridMaze(base.Environment):
         # PLR scores a level only from completed episodes (paper §2.2 and JaxUED): like the published num_steps, the cpu
         # rollouts of the PLR methods cover a whole episode limit, so every new level gets a score.
         "cpu:plr": {"ppo.num_steps": 256},
+        # The paper's regime at laptop scale (docs/train.md#laptop): the paper's levels (60 walls), the published
+        # rollouts (256 steps, beyond the 250-step episode limit), 1/8 of the published envs and every count of
+        # levels scaled by the same 1/8, so that SFL's scoring-to-training env steps per update (3125 levels x
+        # 2000 steps / 100 updates over 32 x 256: 7.6) and its buffer's share of the scored levels (4 %) are the
+        # published ones. A smaller LSTM: learning per CPU second.
+        "laptop": {"ppo.num_envs": 32, "network.lstm_size": 64, "sfl.num_levels": 3125, "sfl.buffer_size": 125,
+                   "sfl.score_batch": 3125, "plr.capacity": 500, "eval.every": 50, "probe.levels": 32,
+                   "probe.every": 50},
     }
     test_sets = {"holdout": ("minigrid_holdout.parquet", None, None)}
     default_test_set = "holdout"
