@@ -240,3 +240,38 @@ def test_jaxnav_accel_buffer_is_not_plrs():
                     config["accel"]["num_edits"]) == (8000, "rank", 1.0, 5)
         plr = configuration.preset(env, "plr", "paper-table")["plr"]
         assert (plr["capacity"], plr["prioritization"], plr["topk_k"]) == (1000, "topk", 32)
+
+
+# --- the laptop preset: the published proportions at 1/8 of the published envs (docs/train.md#laptop) ----------
+def dry_run(env, method, preset):
+    """What `sfl train --dry-run --json` prints of the run's plan (its config and `plan.cost_per_update`),
+    without the device-memory estimate, which compiles."""
+    from sfl_cli import plan
+
+    config = configuration.resolve(env, method, preset, None, {})
+    return {"config": config, "cost_per_update": plan.cost_per_update(config)}
+
+
+@pytest.mark.parametrize("env, max_steps", [("minigrid", 250), ("jaxnav", 500)])
+def test_the_laptop_preset_keeps_the_published_proportions(env, max_steps):
+    paper, laptop = dry_run(env, "sfl", "paper"), dry_run(env, "sfl", "laptop")
+    ratio = lambda plan: plan["cost_per_update"]["scoring_env_steps"] / plan["cost_per_update"]["train_env_steps"]
+    assert ratio(laptop) == pytest.approx(ratio(paper), rel=1e-9)  # JaxNav 0.76, Minigrid 7.6
+    assert ratio(paper) == pytest.approx({"jaxnav": 5000 * 1000 / 50 / (256 * 512),
+                                          "minigrid": 25000 * 2000 / 100 / (256 * 256)}[env])
+    p, c = paper["config"], laptop["config"]
+    assert c["env"]["params"] == {}  # the paper's level distribution (Minigrid 60 walls, JaxNav fill 0.6)
+    assert c["ppo"]["num_envs"] * 8 == p["ppo"]["num_envs"] and c["ppo"]["num_steps"] == p["ppo"]["num_steps"]
+    for key in ("rollout_steps", "refresh_every", "buffer_fraction", "max_episodes", "score"):
+        assert c["sfl"][key] == p["sfl"][key], key
+    assert c["sfl"]["num_levels"] * 8 == p["sfl"]["num_levels"]
+    # the buffer's share of the scored levels and of the training envs, within the rounding of 1/8
+    assert c["sfl"]["buffer_size"] / c["sfl"]["num_levels"] == pytest.approx(
+        p["sfl"]["buffer_size"] / p["sfl"]["num_levels"], rel=0.05)
+    # the probe and the test-set evaluation: as published relative to the training steps (1/8 of the levels)
+    assert (c["probe"]["levels"] * 8, c["probe"]["every"]) == (p["probe"]["levels"], p["probe"]["every"])
+    assert c["eval"] == p["eval"]
+    for method in ("plr", "accel"):  # PLR and ACCEL score every level: their rollouts cover an episode limit
+        config = dry_run(env, method, "laptop")["config"]
+        assert config["ppo"]["num_steps"] >= max_steps
+        assert config["plr"]["capacity"] * 8 == dry_run(env, method, "paper")["config"]["plr"]["capacity"]

@@ -53,8 +53,8 @@ class MinigridMaze(base.Environment):
         # rollouts (256 steps, beyond the 250-step episode limit), 1/8 of the published envs and every count of
         # levels scaled by the same 1/8, so that SFL's scoring-to-training env steps per update (3125 levels x
         # 2000 steps / 100 updates over 32 x 256: 7.6) and its buffer's share of the scored levels (4 %) are the
-        # published ones. A smaller LSTM: learning per CPU second.
-        "laptop": {"ppo.num_envs": 32, "network.lstm_size": 64, "sfl.num_levels": 3125, "sfl.buffer_size": 125,
+        # published ones. A smaller LSTM and a larger step size (lr 1e-3, clip 0.2): learning per CPU second.
+        "laptop": {"ppo.num_envs": 32, "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "network.lstm_size": 64, "sfl.num_levels": 3125, "sfl.buffer_size": 125,
                    "sfl.score_batch": 3125, "plr.capacity": 500, "eval.every": 50, "probe.levels": 32,
                    "probe.every": 50},
     }
