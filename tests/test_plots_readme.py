@@ -75,6 +75,31 @@ def test_tables_by_hand(tmp_path):
     assert tables.differing(readme, tmp_path) == [] and readme.read_text().endswith("<!-- end table -->\nmore\n")
 
 
+def test_budget_table_and_figure_by_hand(tmp_path):
+    """SFL − DR and SFL − PLR by budget fraction: --compare gives B − SFL, the table and figure SFL − B."""
+    group = "toy-60walls"
+    for fraction, dr, plr in (("0.25", -0.1, 0.05), ("1", -0.3, 0.0)):
+        label = "steps" if fraction == "1" else f"steps-{fraction}"
+        differences = [{"run": f"out/{label}/{group}-{method}", "reference": f"out/{label}/{group}-sfl",
+                        "cvar": {"10": {"value": value, "ci": [value - 0.1, value + 0.05]}},
+                        "mean_success": {"value": value / 2, "ci": None}}
+                       for method, value in (("dr", dr), ("plr", plr), ("accel", 0.9))]
+        write(tmp_path / f"laptop-{group}-steps", f"{label}-{group}-cvar.json",
+              {"reference": f"out/{label}/{group}-sfl", "differences": differences})
+    assert tables.make(f"laptop-{group}-steps/budgets", tmp_path).splitlines()[2:] == [
+        "| 0.25 | sfl − dr | +0.100 [+0.050, +0.200] | +0.050 |",
+        "| 0.25 | sfl − plr | -0.050 [-0.100, +0.050] | -0.025 |",
+        "| 1 | sfl − dr | +0.300 [+0.250, +0.400] | +0.150 |",
+        "| 1 | sfl − plr | -0.000 [-0.050, +0.100] | -0.000 |"]
+    assert tables.budget_figure(tmp_path, group).stat().st_size > 10_000  # the time table has no data: its panels stay empty
+    write(tmp_path / f"laptop-{group}-steps", "distribution.json", {"unsolvable_fraction": 0.25, "unsolvable_draws": 2000})
+    write(tmp_path / f"laptop-{group}-steps", f"steps-{group}-curves-total_env_steps.json", {"runs": [
+        {"run": f"out/steps/{group}-dr", "metrics": {"probe_learnability_mean": {"mean": [0.1, 0.05, 0.02]},
+                                                     "probe_success_mean": {"mean": [0.2, 0.5, 0.75]}}}]})
+    assert tables.make(f"laptop-{group}-steps/distribution", tmp_path).splitlines()[2] == \
+        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.750 |"
+
+
 @pytest.mark.slow
 def test_the_quick_pipeline_runs_end_to_end(tmp_path):
     """experiments/laptop/run.sh --quick: every step, and a table of each kind made from what it wrote."""
@@ -83,17 +108,26 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
                             cwd=ROOT, env=env, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-3000:]
     plots = tmp_path / "plots"
+    group = "jaxnav-fill0.3"
     for table in ("steps", "time"):
-        figures = plots / f"laptop-jaxnav-{table}"
+        figures = plots / f"laptop-{group}-{table}"
         assert {"cvar.png", "dominate.png", "test-set.png", "curves-total_env_steps.png",
                 "curves-wall_seconds.png"} <= {path.name for path in figures.iterdir()}
         # a row per method (DR, PLR, SFL), or per method against SFL
         for kind, rows in (("ledger", 3), ("cvar", 3), ("cvar-difference", 2), ("dominate", 2), ("test-set", 3),
-                           ("buffers", 3)):
-            assert tables.make(f"laptop-jaxnav-{table}/{kind}", plots).count("\n") == 2 + rows, kind
+                           ("buffers", 3), ("budgets", 6)):  # budgets: SFL − DR and − PLR at 3 fractions
+            assert tables.make(f"laptop-{group}-{table}/{kind}", plots).count("\n") == 2 + rows, kind
         page = json.loads((figures / "data" / "report.json").read_text())  # what sfl report put on the page
-        assert (plots / f"laptop-jaxnav-{table}-report.html").stat().st_size > 10_000
+        assert (plots / f"laptop-{group}-{table}-report.html").stat().st_size > 10_000
         assert [run["method"] for run in page["runs"]] == ["sfl", "dr", "plr"] and len(page["headline"]) == 2
-    status = json.loads((tmp_path / "steps" / "jaxnav-dr" / "status.json").read_text())
-    assert status["total_env_steps"] >= 1_000_000  # the quick step budget
-    assert tables.make("laptop-jaxnav-steps/score-analysis", plots).startswith("| score |")
+        for name in ("sfl", "dr", "plr"):  # the ledger at each budget fraction, with the load when it was copied
+            for label in (f"{table}-0.25", f"{table}-0.5", table):
+                status = json.loads((figures / "data" / f"train-{label}-{group}-{name}.json").read_text())
+                assert len(status["snapshot"]["load_average"]) == 3
+    quarter = json.loads((plots / f"laptop-{group}-steps" / "data" / f"train-steps-0.25-{group}-dr.json").read_text())
+    status = json.loads((tmp_path / "steps" / f"{group}-dr" / "status.json").read_text())
+    assert status["total_env_steps"] >= 1_000_000 > quarter["total_env_steps"] >= 250_000  # the quick step budget
+    assert tables.make(f"laptop-{group}-steps/distribution", plots).count("\n") == 3
+    assert tables.make(f"laptop-{group}-steps/score-analysis", plots).startswith("| score |")
+    assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000
+    assert "jaxnav-fill0.3 wall" in (plots / "laptop-cpu-time.log").read_text()

@@ -1,36 +1,46 @@
 #!/usr/bin/env bash
-# The paper's findings at laptop scale, compute-matched by the ledger, with the sfl CLI only (paper §4.2,
-# §6 and Appendix G.3; docs/methods.md; plots/README.md).
+# The paper's findings at laptop scale, in the paper's regime (its level distributions, evaluation on the
+# distribution trained on), compute-matched by the ledger, with the sfl CLI only (paper §4.2, §6 and
+# Appendix G.3; docs/methods.md; docs/train.md#laptop; plots/README.md).
 #
-#   experiments/laptop/run.sh            # 55 min on a shared 2-core CPU (2026-12-16): JaxNav, then Minigrid
-#   experiments/laptop/run.sh --quick    # 4.6 min: JaxNav DR, PLR and SFL, tiny budgets, to try it out
+#   experiments/laptop/run.sh                          # every group, one after another (hours; see below)
+#   experiments/laptop/run.sh --only minigrid-60walls  # one group: an env on one level distribution
+#   experiments/laptop/run.sh --quick                  # minutes: JaxNav DR, PLR and SFL, tiny budgets
 #
-# Every method trains to two budgets, each with 3 seeds in one compiled program: the same --step-budget of
-# total_env_steps (training, scoring and evaluation env steps: the ledger) and the same --time-budget of
-# wall time without compilation. One run serves both: it trains until the first budget it reaches, a copy
-# of it is the checkpoint for that budget's table, and it resumes to the other budget. The runs are the
-# sweep spec experiments/laptop/sweep.toml (--quick: sweep-quick.toml), trained by `sfl sweep`; the same
-# spec runs on a SLURM cluster with --executor slurm (docs/sweeps.md).
-# Options: --quick, --no-minigrid, --out DIR (runs and results; default experiments/laptop/out, or
-# experiments/laptop/out-quick), --plots DIR (figures and their data; default plots/, or OUT/plots with
-# --quick). Each step is skipped when its output exists, so a killed pipeline continues where it stopped
-# (a killed training run is resumed by `sfl sweep`). Progress goes to stderr, results to OUT/results/*.json.
+# Groups (GROUP = ENV-DISTRIBUTION): minigrid-60walls and jaxnav-fill0.6 (the paper's distributions),
+# minigrid-25walls and jaxnav-fill0.3 (easier ones). The runs are the sweep spec experiments/laptop/sweep.toml
+# (--quick: sweep-quick.toml), trained by `sfl sweep` (on a SLURM cluster: --executor slurm, docs/sweeps.md).
+# Every method trains with 3 seeds in one compiled program to the same --step-budget of total_env_steps
+# (training, scoring and evaluation env steps: the ledger) and the same --time-budget of wall time without
+# compilation; one run serves both, copied at a quarter, a half and the whole of each budget.
+# Per group, into PLOTS/laptop-GROUP-{steps,time}/ (figures) and their data/ (every --json):
+#   distribution.json   the distribution's unsolvable fraction (`sfl sample-levels`, plain draws)
+#   train-*.json        each run's ledger at each budget (status.json) and its snapshot's load average
+#   TABLE-FRACTION-GROUP-cvar.json   CVaR and mean success with 95 % intervals, SFL against each method, at
+#                       each budget fraction, on the shipped level set of the distribution trained on
+#   TABLE-GROUP-{dominate,test-set,buffers,curves-*}.json and report.json at the whole budgets
+# and PLOTS/laptop-GROUP-budgets.png (SFL − DR and SFL − PLR at CVaR@10 % and the mean, by budget).
+# Every output is skipped when it exists, so the pipeline runs in parts, on different days: commit PLOTS
+# after each group (--commit does: one commit per finished step), and a rerun continues where it stopped (a
+# killed training run is resumed by `sfl sweep`; its run directories live in OUT, which is not committed).
+# Each group's CPU time (user + system, this script and its children) is appended to PLOTS/laptop-cpu-time.log.
+# Options: --quick, --only GROUP (repeatable), --commit, --out DIR (runs; default experiments/laptop/out, or
+# experiments/laptop/out-quick), --plots DIR (default plots/, or OUT/plots with --quick).
 #
-# Environment: the numbers in plots/ were measured under the versions requirements/lock-test.txt pins (jax and
-# jaxlib 0.10.2, flax 0.12.8, optax 0.2.9, numpy 2.4.6, pyarrow 26.0.1, as each run's config.json records; the
-# lock, sha256 f05f22440704e616d9a48decde784731c4d5b215ccb6f89f2d934f6057e36f03, was written afterwards
-# from that same environment). Install it with the README's command first: this script warns when the
-# installed versions are not the lock's.
+# Environment: install the README's locked versions first (requirements/lock-test.txt); this script warns
+# when the installed jax, jaxlib, flax, optax, numpy or pyarrow differ from the lock's.
 set -euo pipefail
+shopt -s inherit_errexit
 
-quick=0 minigrid=1 out="" plots=""
+quick=0 out="" plots="" commit=0 only=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
-    --no-minigrid) minigrid=0 ;;
+    --only) only+=("$2"); shift ;;
+    --commit) commit=1 ;;
     --out) out="$2"; shift ;;
     --plots) plots="$2"; shift ;;
-    -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,31p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -38,15 +48,21 @@ done
 
 here=$(dirname "$0")
 if [ "$quick" = 1 ]; then
-  out=${out:-experiments/laptop/out-quick}; plots=${plots:-$out/plots}; minigrid=0
-  spec="$here/sweep-quick.toml"
-  eval_levels=40; eval_episodes=4
+  out=${out:-experiments/laptop/out-quick}; plots=${plots:-$out/plots}
+  spec="$here/sweep-quick.toml"; groups=(jaxnav-fill0.3)
+  eval_levels=40; eval_episodes=4; draws=200
   analysis=(--per-bin 4 --collect-batch 40 --collect-steps 500 --max-batches 2 --copies 4 --steps 256)
 else
   out=${out:-experiments/laptop/out}; plots=${plots:-plots}
-  spec="$here/sweep.toml"  # the runs, their budgets and settings
-  eval_levels=500; eval_episodes=10
+  spec="$here/sweep.toml"; groups=(minigrid-60walls jaxnav-fill0.6 minigrid-25walls jaxnav-fill0.3)
+  eval_levels=1000; eval_episodes=10; draws=10000
   analysis=(--per-bin 50 --collect-batch 500 --collect-steps 2000 --max-batches 10 --copies 10 --steps 512)
+fi
+if [ ${#only[@]} -gt 0 ]; then
+  for group in "${only[@]}"; do
+    [[ " ${groups[*]} " == *" $group "* ]] || { echo "run.sh: unknown group $group; choose from ${groups[*]}" >&2; exit 2; }
+  done
+  groups=("${only[@]}")
 fi
 command -v sfl > /dev/null || { echo "run.sh: no sfl command on PATH; install sfl (README: Install) or activate its environment" >&2; exit 1; }
 python=$(command -v python3 || command -v python)
@@ -72,115 +88,107 @@ mkdir -p "$out/levels" "$out/results"
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
 
+
 say() { echo "[$(date +%H:%M:%S)] $*" >&2; }
-
-load() { echo "load average $(cut -d' ' -f1-3 /proc/loadavg)"; }
-
-# train ENV: the spec's runs of ENV, by `sfl sweep` (one after another; a finished run is skipped, a killed
-# one resumed), each copied at each budget it reached into OUT/steps/NAME and OUT/time/NAME (the spec's
-# snapshots); then each copy's training status into OUT/results/train-TABLE-NAME.json.
-train() {
-  say "train $1: sfl sweep $spec --only env=$1 ($(load))"
-  sfl sweep "$spec" --out "$out" --only env="$1" > /dev/null
-  local table name
-  for table in steps time; do
-    for name in $(names "$1" "$table"); do cp "$out/$table/$name/status.json" "$out/results/train-$table-$name.json"; done
-  done
-  say "train $1: done ($(load))"
-}
-
-# names ENV TABLE: the runs of ENV copied into OUT/TABLE (at that budget), in the spec's order.
-names() {
-  sfl sweep status "$out" --json | "$python" -c 'import json, sys
-print(" ".join(row["name"] for row in json.load(sys.stdin) if row["env"] == sys.argv[1] and sys.argv[2] in row["snapshots"]))' "$1" "$2"
-}
 
 # once FILE COMMAND...: run COMMAND with stdout into FILE unless FILE exists (written atomically).
 once() {
   local file=$1; shift
-  if [ -s "$file" ]; then say "$(basename "$file"): done before"; return; fi
-  say "${*:1:2} -> $file"
+  if [ -s "$file" ]; then return; fi
+  say "${*:1:2} -> $file ($(cut -d' ' -f1-3 /proc/loadavg))"
+  mkdir -p "$(dirname "$file")"
   "$@" > "$file.partial" && mv "$file.partial" "$file"
+  if [ "$commit" = 1 ]; then git add -- "$file" "$(dirname "$file")"/.. > /dev/null 2>&1 || true
+    git commit -q -m "laptop artifact: $(basename "$file")" -- "$plots" > /dev/null 2>&1 || true; fi
 }
 
-# evaluate TABLE ENV FIGURES NAME...: CVaR, domination (the first run against each other), test maps and
-# the probe's buffer statistics, all with 95% bootstrap intervals, and the training curves.
+# names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), in the spec's order.
+names() {
+  sfl sweep status "$out" --json | "$python" -c 'import fnmatch, json, sys
+print(" ".join(row["name"] for row in json.load(sys.stdin)
+               if fnmatch.fnmatchcase(row["name"], sys.argv[1] + "-*") and sys.argv[2] in row["snapshots"]))' "$1" "$2"
+}
+
+# evaluate GROUP TABLE FRACTION: CVaR and mean success of every run of the group copied at that budget fraction,
+# SFL first (the reference of --compare), on the level set `sfl cvar` picks for what the runs trained on.
 evaluate() {
-  local table=$1 env=$2 figures=$3; shift 3
-  local runs=() name tag="$table-$env"
-  for name in "$@"; do runs+=("$out/$table/$name"); done
-  mkdir -p "$figures/data"
-  local common=(--num-levels "$eval_levels" --episodes "$eval_episodes")
-  local ci=(--ci 95)
-
-  once "$out/results/$tag-cvar.json" sfl cvar "${runs[@]}" "${common[@]}" "${ci[@]}" --compare "${runs[0]}" \
-    --json --plot "$figures/cvar.png" --out "$out/results/$tag-cvar"
-  if [ -n "${easy_levels:-}" ]; then
-    once "$out/results/$tag-easy-cvar.json" sfl cvar "${runs[@]}" --levels "$easy_levels" "${common[@]}" \
-      "${ci[@]}" --compare "${runs[0]}" --json --plot "$figures/cvar-easy.png" --out "$out/results/$tag-easy-cvar"
-  fi
-  once "$out/results/$tag-dominate.json" sfl dominate "${runs[@]}" "${common[@]}" "${ci[@]}" --json \
+  local group=$1 table=$2 fraction=$3 label figures="$plots/laptop-$1-$2"
+  label=$table; [ "$fraction" = 1 ] || label="$table-$fraction"
+  local runs=() name
+  for name in $(names "$group" "$label"); do runs+=("$out/$label/$name"); done
+  [ ${#runs[@]} -gt 0 ] || { say "no run of $group reached $label"; return; }
+  for name in "${runs[@]}"; do
+    local copy="$figures/data/train-$label-$(basename "$name").json"
+    [ -s "$copy" ] || "$python" -c 'import json, sys
+status = json.load(open(sys.argv[1] + "/status.json")); status["snapshot"] = json.load(open(sys.argv[1] + "/snapshot.json"))
+print(json.dumps(status, indent=1))' "$name" > "$copy"
+  done
+  local common=(--num-levels "$eval_levels" --episodes "$eval_episodes" --ci 95)
+  local cvar_plot=(); [ "$fraction" = 1 ] && cvar_plot=(--plot "$figures/cvar.png")
+  once "$figures/data/$label-$group-cvar.json" sfl cvar "${runs[@]}" "${common[@]}" --compare "${runs[0]}" --json \
+    "${cvar_plot[@]}" --out "$out/results/$label-$group-cvar"
+  [ "$fraction" = 1 ] || return 0
+  once "$figures/data/$table-$group-dominate.json" sfl dominate "${runs[@]}" "${common[@]}" --json \
     --plot "$figures/dominate.png"
-  once "$out/results/$tag-test-set.json" sfl eval "${runs[@]}" --episodes "$eval_episodes" "${ci[@]}" --json \
+  once "$figures/data/$table-$group-test-set.json" sfl eval "${runs[@]}" --episodes "$eval_episodes" --ci 95 --json \
     --plot "$figures/test-set.png"
-  once "$out/results/$tag-buffers.json" sfl score-analysis --buffers "${runs[@]}" \
+  once "$figures/data/$table-$group-buffers.json" sfl score-analysis --buffers "${runs[@]}" \
     --out "$figures/buffers" --plot --json
-  local x metric
+  local x
   for x in total_env_steps wall_seconds; do
-    once "$out/results/$tag-curves-$x.json" sfl curves "${runs[@]}" --x "$x" --metric test_success \
-      --metric mean_return --smooth 10 "${ci[@]}" --json --plot "$figures/curves-$x.png"
+    once "$figures/data/$table-$group-curves-$x.json" sfl curves "${runs[@]}" --x "$x" --metric probe_success_mean \
+      --metric probe_learnability_mean --metric test_success --smooth 10 --ci 95 --json --plot "$figures/curves-$x.png"
   done
-  cp "$out/results/$tag"-*.json "$out/results/train-$table"-"$env"-*.json "$figures/data/"
+  local extra=()
+  [ -d "$out/results/$group-score-analysis-plr" ] && [ "$table" = steps ] && extra=(--score-analysis "$out/results/$group-score-analysis-plr")
+  once "$figures/data/report.json" sfl report "${runs[@]}" "${common[@]}" --smooth 10 "${extra[@]}" \
+    -o "$plots/laptop-$group-$table-report.html" --json
 }
 
-# score_analysis ENV FIGURES: the paper's score-against-success analysis of the step table's PLR checkpoint.
+# score_analysis GROUP: the paper's score-against-success analysis of the step table's PLR checkpoint.
 score_analysis() {
-  local env=$1 figures=$2 dir="$out/results/$1-score-analysis-plr"
-  once "$out/results/$env-score-analysis-plr.json" sfl score-analysis "$out/steps/$env-plr" "${analysis[@]}" \
+  local group=$1 figures="$plots/laptop-$1-steps" dir="$out/results/$1-score-analysis-plr"
+  [ -d "$out/steps/$group-plr" ] || return 0
+  once "$figures/data/$group-score-analysis-plr.json" sfl score-analysis "$out/steps/$group-plr" "${analysis[@]}" \
     --out "$dir" --plot --json
-  cp "$dir"/*.png "$figures/"
-  cp "$out/results/$env-score-analysis-plr.json" "$figures/data/"
+  cp "$dir"/*.png "$figures/" 2> /dev/null || true
 }
 
-# report TABLE ENV NAME... [-- SCORE_DIR]: the table's page, plots/laptop-ENV-TABLE-report.html (sfl report), from
-# the per-level results the cvar and dominate stages cached (same levels, episodes and bootstrap options: only
-# the test maps are rolled out again), with the score analysis of SCORE_DIR when given.
-report() {
-  local table=$1 env=$2; shift 2
-  local runs=() extra=() page="$plots/laptop-$env-$table-report.html"
-  while [ $# -gt 0 ]; do
-    if [ "$1" = -- ]; then extra=(--score-analysis "$2"); break; fi
-    runs+=("$out/$table/$1"); shift
+# group GROUP: train its runs, describe its distribution, evaluate every budget, draw the budget figure.
+group() {
+  local group=$1 env=${1%%-*} table fraction
+  local params  # the distribution's env params, as the spec's variants set them
+  case "$group" in
+    minigrid-*walls) params="--set n_walls=${group#minigrid-}"; params=${params%walls} ;;
+    jaxnav-fill*) params="--set fill=${group#jaxnav-fill}" ;;
+    *) echo "run.sh: no distribution for group $group" >&2; return 2 ;;
+  esac
+  # shellcheck disable=SC2086
+  once "$plots/laptop-$group-steps/data/distribution.json" sfl sample-levels --env "$env" $params -n "$draws" --seed 7 \
+    -o "$out/levels/$group-draws.parquet" --json
+  if [ ! -s "$plots/laptop-$group-time/data/report.json" ]; then
+    say "train $group: sfl sweep $spec --only name=$group-* ($(cut -d' ' -f1-3 /proc/loadavg))"
+    sfl sweep "$spec" --out "$out" --only "name=$group-*" > /dev/null
+  fi
+  score_analysis "$group"
+  for table in steps time; do
+    for fraction in 0.25 0.5 1; do evaluate "$group" "$table" "$fraction"; done
   done
-  once "$out/results/$table-$env-report.json" sfl report "${runs[@]}" --num-levels "$eval_levels" \
-    --episodes "$eval_episodes" --ci 95 --smooth 10 "${extra[@]}" -o "$page" --json
-  cp "$out/results/$table-$env-report.json" "$plots/laptop-$env-$table/data/report.json"
+  "$python" "$here/tables.py" --plots "$plots" --budget-figure "$group"
 }
 
-say "JaxNav (single robot), cpu preset; results in $out, figures in $plots/laptop-jaxnav-{steps,time}"
-train jaxnav
-read -r -a jaxnav_steps <<< "$(names jaxnav steps)"  # with the crossed-over scores' runs (step budget only)
-read -r -a jaxnav_time <<< "$(names jaxnav time)"
-# The paper's easy levels (fill ≤ 0.3, the cpu preset's training distribution), besides the shipped set.
-easy_levels="$out/levels/jaxnav-easy.parquet"
-[ -f "$easy_levels" ] || sfl sample-levels --env jaxnav --set fill=0.3 --solvable-only -n "$eval_levels" \
-  --seed 1 -o "$easy_levels" --json > "$out/results/steps-jaxnav-easy-levels.json"
-evaluate steps jaxnav "$plots/laptop-jaxnav-steps" "${jaxnav_steps[@]}"
-score_analysis jaxnav "$plots/laptop-jaxnav-steps"
-report steps jaxnav "${jaxnav_steps[@]}" -- "$out/results/jaxnav-score-analysis-plr"
-easy_levels=""
-evaluate time jaxnav "$plots/laptop-jaxnav-time" "${jaxnav_time[@]}"
-report time jaxnav "${jaxnav_time[@]}"
-
-if [ "$minigrid" = 1 ]; then
-  say "Minigrid, cpu preset; figures in $plots/laptop-minigrid-{steps,time}"
-  train minigrid
-  read -r -a minigrid_steps <<< "$(names minigrid steps)"
-  read -r -a minigrid_time <<< "$(names minigrid time)"
-  evaluate steps minigrid "$plots/laptop-minigrid-steps" "${minigrid_steps[@]}"
-  score_analysis minigrid "$plots/laptop-minigrid-steps"
-  report steps minigrid "${minigrid_steps[@]}" -- "$out/results/minigrid-score-analysis-plr"
-  evaluate time minigrid "$plots/laptop-minigrid-time" "${minigrid_time[@]}"
-  report time minigrid "${minigrid_time[@]}"
-fi
-say "done: results in $out/results, figures in $plots, one page per table: $plots/laptop-*-report.html"
+mkdir -p "$out/levels" "$out/results" "$plots"
+# JAX's persistent compilation cache: a resumed run, and every run after the first of a kind, loads its
+# programs instead of compiling them again (compilation is outside the ledger's wall time either way).
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
+TIMEFORMAT="%R %U %S"
+for name in "${groups[@]}"; do
+  say "group $name; results in $out, figures in $plots/laptop-$name-{steps,time}"
+  exec 3>&2
+  times_line=$( { time group "$name" 2>&3 >&3; } 2>&1 )
+  exec 3>&-
+  read -r real user system <<< "${times_line##*$'\n'}"
+  echo "$(date -u +%FT%TZ) $name wall ${real}s cpu user ${user}s system ${system}s on $(nproc) cores" >> "$plots/laptop-cpu-time.log"
+done
+say "done: figures and data in $plots/laptop-*, one page per table: $plots/laptop-*-report.html"

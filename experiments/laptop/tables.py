@@ -29,9 +29,10 @@ def _load(directory: Path, file_name: str):
 
 
 def _parts(directory: Path) -> tuple[str, str]:
-    """laptop-jaxnav-steps -> ("jaxnav", "steps")."""
-    _, env, table = directory.name.split("-")
-    return env, table
+    """laptop-minigrid-60walls-steps -> ("minigrid-60walls", "steps"): the group (an env, or an env on one
+    level distribution) and the table (the budget the runs were stopped by)."""
+    group, table = directory.name.removeprefix("laptop-").rsplit("-", 1)
+    return group, table
 
 
 def _method(run: str, env: str) -> str:
@@ -159,9 +160,104 @@ def score_analysis(directory: Path) -> str:
     return _table(["score", "r vs success", "p", "r vs return", "p", "n"], rows)
 
 
+FRACTIONS = ("0.25", "0.5", "1")  # the budget fractions the pipeline evaluates (sweep.toml's snapshots)
+AGAINST = ("dr", "plr")  # SFL minus each of these, by budget
+
+
+def _flip(stats: dict) -> dict:
+    """B − SFL (what --compare gives, SFL the reference) -> SFL − B, its interval mirrored."""
+    ci = stats.get("ci")
+    return {"value": -stats["value"], "ci": None if ci is None else [-ci[1], -ci[0]]}
+
+
+def by_budget(plots: Path, group: str, table: str) -> list[dict]:
+    """[{fraction, method, cvar10, mean}] of SFL − method at each budget fraction the data has."""
+    rows = []
+    for fraction in FRACTIONS:
+        label = table if fraction == "1" else f"{table}-{fraction}"
+        path = plots / f"laptop-{group}-{table}" / "data" / f"{label}-{group}-cvar.json"
+        if not path.exists():
+            continue
+        report = json.loads(path.read_text())
+        if _method(report["reference"], group) != "sfl":
+            raise ValueError(f"{path}: the reference of --compare is {report['reference']}, not the SFL run")
+        for difference in report["differences"]:
+            method = _method(difference["run"], group)
+            if method in AGAINST:
+                rows.append({"fraction": float(fraction), "method": method,
+                             "cvar10": _flip(difference["cvar"]["10"]), "mean": _flip(difference["mean_success"])})
+    return rows
+
+
+def budgets(directory: Path) -> str:
+    """SFL − DR and SFL − PLR at CVaR@10 % and at the mean success, with 95 % intervals, at each budget fraction."""
+    group, table = _parts(directory)
+    rows = [[f"{row['fraction']:g}", f"sfl − {row['method']}", _interval(row["cvar10"], signed=True),
+             _interval(row["mean"], signed=True)] for row in by_budget(directory.parent, group, table)]
+    if not rows:
+        raise FileNotFoundError(f"{directory}/data has no {table}-*-{group}-cvar.json: run experiments/laptop/run.sh")
+    return _table(["budget fraction", "difference", "CVaR@10%", "mean success"], rows)
+
+
+def distribution(directory: Path) -> str:
+    """The level distribution: the unsolvable share of its plain draws, and DR's probe learnability and success
+    at its first and last probe (mean over seeds)."""
+    group, _ = _parts(directory)
+    drawn = _load(directory, "distribution.json")
+    curves = _load(directory, f"steps-{group}-curves-total_env_steps.json")
+    dr = next(run for run in curves["runs"] if _method(run["run"], group) == "dr")
+    cells = [f"{drawn['unsolvable_fraction']:.3f} of {drawn['unsolvable_draws']:,}"]
+    for metric in ("probe_learnability_mean", "probe_success_mean"):
+        points = dr["metrics"][metric]["mean"]
+        cells.append(f"{points[0]:.3f} → {points[-1]:.3f}")
+    return _table(["unsolvable draws", "DR probe learnability (first → last)", "DR probe success (first → last)"],
+                  [cells])
+
+
+def budget_figure(plots: Path, group: str) -> Path:
+    """PLOTS/laptop-GROUP-budgets.png: SFL − DR and SFL − PLR at CVaR@10 % and at the mean, by budget fraction,
+    with 95 % intervals, for the step table and the time table side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(2, 2, figsize=(9, 6), sharex=True, squeeze=False)
+    for column, table in enumerate(("steps", "time")):
+        rows = by_budget(plots, group, table)
+        for row_index, (key, title) in enumerate((("cvar10", "CVaR@10 %"), ("mean", "mean success"))):
+            ax = axes[row_index][column]
+            for offset, method in zip((-0.01, 0.01), AGAINST):
+                points = [row for row in rows if row["method"] == method]
+                if not points:
+                    continue
+                x = [row["fraction"] + offset for row in points]
+                y = [row[key]["value"] for row in points]
+                errors = [[value - (row[key]["ci"] or [value, value])[0] for value, row in zip(y, points)],
+                          [(row[key]["ci"] or [value, value])[1] - value for value, row in zip(y, points)]]
+                ax.errorbar(x, y, yerr=errors, marker="o", capsize=3, label=f"SFL − {method.upper()}")
+            ax.axhline(0, color="grey", linewidth=0.8)
+            ax.set_title(f"{title}, {'step' if table == 'steps' else 'time'} budget")
+            ax.set_xticks([float(f) for f in FRACTIONS], [f"{f}×" for f in FRACTIONS])
+            if row_index == 1:
+                ax.set_xlabel("fraction of the budget")
+            if column == 0:
+                ax.set_ylabel("difference (95 % interval)")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+            else:
+                ax.text(0.5, 0.5, "no data yet", transform=ax.transAxes, ha="center", color="grey")
+    figure.suptitle(f"{group}: SFL against DR and PLR as the budget grows")
+    figure.tight_layout()
+    path = plots / f"laptop-{group}-budgets.png"
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
 KINDS = {"ledger": ledger, "cvar": cvar, "cvar-difference": cvar_difference, "easy-cvar": easy_cvar,
          "easy-cvar-difference": easy_cvar_difference, "dominate": dominate, "test-set": test_set,
-         "buffers": buffers, "score-analysis": score_analysis}
+         "buffers": buffers, "score-analysis": score_analysis, "budgets": budgets, "distribution": distribution}
 
 
 def make(name: str, plots: Path = PLOTS) -> str:
@@ -184,10 +280,15 @@ def write(readme: Path, plots: Path = PLOTS) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--readme", type=Path, default=PLOTS / "README.md")
+    parser.add_argument("--plots", type=Path, default=PLOTS, help="the figure directories' parent (default plots/)")
+    parser.add_argument("--budget-figure", metavar="GROUP", help="draw PLOTS/laptop-GROUP-budgets.png and exit")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--write", action="store_true", help="rewrite the README's tables from the data")
     group.add_argument("--check", action="store_true", help="exit 1 if a README table differs from the data")
     args = parser.parse_args(argv)
+    if args.budget_figure:
+        print(budget_figure(args.plots, args.budget_figure), file=sys.stderr)
+        return 0
     if args.write:
         write(args.readme)
     elif args.check:
