@@ -9,8 +9,9 @@ Hand-designed sets, from the sources in levelsets/sources/ (see its README.md):
   agents share one `jaxnav-multi` set whose params grow the grid and agent slots to the largest case;
   each row keeps its real size and agent count, and unused slots are inactive.
 Solvable evaluation sets, 10,000 levels, seed 0, each equal to
-`sfl sample-levels --env ENV -n 10000 --seed 0 --solvable-only`:
-- minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet.
+`sfl sample-levels --env ENV -n 10000 --seed 0 --solvable-only [--set KEY=VALUE]`:
+- minigrid-10k.parquet (60 walls), minigrid-25walls-10k.parquet (--set n_walls=25), jaxnav-10k.parquet
+  (fill 0.6), jaxnav-fill0.3-10k.parquet (--set fill=0.3), jaxnav-multi-10k.parquet.
 XLand evaluation set, 10,000 rulesets of the high-3m recipe, seed 0, equal to
 `sfl sample-levels --env xland -n 10000 --seed 0` (every ruleset counts as solvable):
 - xland-10k.parquet.
@@ -26,8 +27,9 @@ from sfl_cli import envs, generate, levelsets
 from sfl_cli.envs import jaxnav
 from sfl_cli.envs.minigrid import parse_named_levels
 
-EVAL_SETS = {"minigrid-10k.parquet": "minigrid", "jaxnav-10k.parquet": "jaxnav",
-             "jaxnav-multi-10k.parquet": "jaxnav-multi"}
+EVAL_SETS = {"minigrid-10k.parquet": ("minigrid", {}), "minigrid-25walls-10k.parquet": ("minigrid", {"n_walls": 25}),
+             "jaxnav-10k.parquet": ("jaxnav", {}), "jaxnav-fill0.3-10k.parquet": ("jaxnav", {"fill": 0.3}),
+             "jaxnav-multi-10k.parquet": ("jaxnav-multi", {})}
 EVAL_N, EVAL_SEED = 10_000, 0
 XLAND_SET = "xland-10k.parquet"
 
@@ -56,8 +58,9 @@ def main() -> None:
     args.out.mkdir(exist_ok=True)
     build_minigrid_holdout(args.sources / "minigrid_holdout.txt", args.out / "minigrid_holdout.parquet")
     build_jaxnav_test_maps(args.sources / "jaxnav_test_maps.json", args.out / "jaxnav_test_maps.parquet")
-    for name, env_name in EVAL_SETS.items():
-        generate.write_level_set(args.out / name, env_name, EVAL_N, EVAL_SEED, solvable_only=True, force=True)
+    for name, (env_name, overrides) in EVAL_SETS.items():
+        generate.write_level_set(args.out / name, env_name, EVAL_N, EVAL_SEED, solvable_only=True, overrides=overrides,
+                                 force=True, unsolvable_draws=generate.UNSOLVABLE_DRAWS)
     generate.write_level_set(args.out / XLAND_SET, "xland", EVAL_N, EVAL_SEED, force=True)
     for path in sorted(args.out.glob("*.parquet")):
         print(path, len(levelsets.read(path)))

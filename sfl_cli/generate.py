@@ -5,6 +5,12 @@ the chunk size and its first m levels are the m-level set. Solvable-only samplin
 `sample_solvable_level` and redraws each unsolvable candidate from fold_in(level_key, attempt) inside
 one jitted loop, capped at `MAX_ATTEMPTS` draws per level. An `xland` set can also be drawn from one of
 xminigrid's benchmark files (`write_benchmark_level_set`).
+
+The unsolvable fraction of a distribution (`unsolvable_fraction`) is measured on draws of the env's training
+sampler, `Environment.sample_level`, never on `sample_solvable_level` (JaxNav's restricted one): a set
+sampled without solvable-only is such draws; a solvable-only set records the fraction among the first
+`UNSOLVABLE_DRAWS` plain draws of its seed (the first levels of the same set without solvable-only) in its
+generator metadata.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from sfl_cli.errors import SflError
 
 MAX_ATTEMPTS = 1000
 CHUNK_SIZE = 4096
+UNSOLVABLE_DRAWS = 2000  # plain draws a solvable-only set's unsolvable fraction is measured on
 
 
 @dataclasses.dataclass
@@ -31,8 +38,15 @@ class Chunk:
     attempts: np.ndarray  # int32 [n]: candidates drawn for each level (1 without --solvable-only)
 
 
-@functools.lru_cache(maxsize=None)
 def _sampler(env, params, solvable_only: bool):
+    """The compiled sampler of (env, params), one per env name and params (as `levelsets`' describe)."""
+    return _named_sampler(env.name, params, solvable_only)
+
+
+@functools.lru_cache(maxsize=None)
+def _named_sampler(env_name: str, params, solvable_only: bool):
+    env = envs.make(env_name)
+
     def sample_one(level_key):
         if not solvable_only:
             return env.sample_level(jax.random.fold_in(level_key, 0), params), jnp.int32(1)
@@ -82,14 +96,35 @@ def sample_levels(env, params, n: int, seed: int, solvable_only: bool = False,
         yield Chunk(levels=levels, attempts=attempts)
 
 
+@functools.lru_cache(maxsize=None)
+def _solvable_fn(env_name: str, params):
+    return jax.jit(jax.vmap(envs.make(env_name).is_solvable, (0, None)))
+
+
+def unsolvable_fraction(env, params, draws: int, seed: int, chunk_size: int = CHUNK_SIZE) -> float:
+    """The fraction of the first `draws` draws of the env's training sampler (`sample_level`, the levels
+    of a set of seed `seed` sampled without solvable-only) that the env's `is_solvable` rejects."""
+    if draws < 1:
+        raise SflError(f"the unsolvable fraction needs at least 1 draw, got {draws}")
+    solvable = _solvable_fn(env.name, params)
+    unsolvable = sum(int(np.sum(~np.asarray(solvable(chunk.levels, params), bool)))
+                     for chunk in sample_levels(env, params, draws, seed, False, chunk_size))
+    return unsolvable / draws
+
+
 def write_level_set(path, env_name: str, n: int, seed: int, solvable_only: bool = False,
                     overrides: dict | None = None, force: bool = False, chunk_size: int = CHUNK_SIZE,
-                    on_chunk=None) -> dict:
-    """Sample a level set and write it atomically; returns its summary (see `levelsets.summarize`).
+                    on_chunk=None, unsolvable_draws: int = 0) -> dict:
+    """Sample a level set and write it atomically; returns its summary (see `levelsets.summarize`), with
+    `acceptance_rate`. A solvable-only set records in its generator metadata the unsolvable fraction of the
+    training sampler over `unsolvable_draws` plain draws of its seed (0: not measured; `sfl sample-levels`
+    measures `UNSOLVABLE_DRAWS`).
 
     `on_chunk(levels_done)` is called after each chunk (for progress bars)."""
     env = envs.make(env_name, **(overrides or {}))
     params = env.default_params
+    if unsolvable_draws < 0:
+        raise SflError(f"--unsolvable-draws must be 0 or more, got {unsolvable_draws}")
     drawn = 0
 
     def chunks():
@@ -103,6 +138,9 @@ def write_level_set(path, env_name: str, n: int, seed: int, solvable_only: bool 
                 on_chunk(done)
 
     generator = {"kind": "sample", "seed": seed, "n": n, "solvable_only": solvable_only, "max_attempts": MAX_ATTEMPTS}
+    if solvable_only and unsolvable_draws:
+        generator.update(unsolvable_fraction=unsolvable_fraction(env, params, unsolvable_draws, seed, chunk_size),
+                         unsolvable_draws=unsolvable_draws)
     levelsets.write_chunks(path, env_name, chunks(), params=params, generator=generator, force=force)
     summary = levelsets.summarize(path)
     summary["acceptance_rate"] = n / drawn

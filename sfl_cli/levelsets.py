@@ -188,8 +188,23 @@ def read(path, expected_env: str | None = None) -> LevelSet:
     return LevelSet(path=path, env_name=env_name, params=params, levels=levels, table=table, metadata=metadata)
 
 
+def _unsolvable(generator: dict | None, metrics: dict) -> dict:
+    """The unsolvable fraction of the distribution a sampled set was drawn from, and the draws it was
+    measured on: a solvable-only set's is in its generator metadata (`generate.write_level_set`); a set
+    sampled without solvable-only is itself draws of the training sampler. {} for other sets."""
+    generator = generator or {}
+    if "unsolvable_fraction" in generator:
+        return {"unsolvable_fraction": generator["unsolvable_fraction"], "unsolvable_draws": generator["unsolvable_draws"]}
+    solvable = metrics.get("solvable", {})
+    if generator.get("kind") == "sample" and not generator.get("solvable_only") and solvable.get("count"):
+        count = solvable["count"]
+        return {"unsolvable_fraction": round(count * (1 - solvable["mean"])) / count, "unsolvable_draws": count}
+    return {}
+
+
 def summarize(path) -> dict:
-    """What a level set holds: env, params, generator, count, and mean/min/max of each metric column."""
+    """What a level set holds: env, params, generator, count, mean/min/max of each metric column, and for a
+    sampled set the unsolvable fraction of its distribution (`unsolvable_fraction`, `unsolvable_draws`)."""
     metadata, schema = read_metadata(path)
     env = envs.make(metadata["env"])
     skip = set(env.level_columns()) | {"level_id"}
@@ -212,4 +227,5 @@ def summarize(path) -> dict:
         "levels": pq.read_metadata(path).num_rows,
         "columns": schema.names,
         "metrics": metrics,
+        **_unsolvable(metadata.get("generator"), metrics),
     }

@@ -49,25 +49,43 @@ def test_render_captions_say_what_a_level_is():
 def test_sample_levels_json_and_determinism(run_cli, tmp_path):
     first, second = tmp_path / "a.parquet", tmp_path / "b.parquet"
     code, out, _ = run_cli("sample-levels", "--env", "minigrid", "-n", 64, "--seed", 5, "--solvable-only",
-                       "--set", "n_walls=30", "-o", first, "--json")
+                       "--set", "n_walls=30", "--unsolvable-draws", 0, "-o", first, "--json")
     assert code == 0
     summary = json.loads(out)  # stdout is only the data
     assert summary["levels"] == 64 and summary["env_params"]["n_walls"] == 30
     assert summary["metrics"]["solvable"]["mean"] == 1.0 and 0 < summary["acceptance_rate"] <= 1
     assert summary["metrics"]["n_walls"]["max"] <= 30
+    assert "unsolvable_fraction" not in summary  # --unsolvable-draws 0: not measured
     assert run_cli("sample-levels", "--env", "minigrid", "-n", 64, "--seed", 5, "--solvable-only",
-               "--set", "n_walls=30", "-o", second)[0] == 0
+               "--set", "n_walls=30", "--unsolvable-draws", 0, "-o", second)[0] == 0
     np.testing.assert_array_equal(levelsets.read(first).levels.wall_map, levelsets.read(second).levels.wall_map)
 
 
 def test_sample_levels_table(run_cli, tmp_path):
     code, out, _ = run_cli("sample-levels", "--env", "minigrid", "-n", 20, "-o", tmp_path / "t.parquet")
     assert code == 0 and "solvable fraction" in out and "mean shortest_path" in out
+    assert "unsolvable fraction" in out and "of 20 draws of the training sampler" in out
+
+
+def test_sample_levels_unsolvable_fraction(run_cli, tmp_path):
+    """Without walls every Minigrid level is solvable: the training sampler's unsolvable fraction is 0."""
+    path = tmp_path / "open.parquet"
+    code, out, err = run_cli("sample-levels", "--env", "minigrid", "-n", 16, "--solvable-only", "--set", "n_walls=0",
+                             "--unsolvable-draws", 16, "-o", path, "--json")
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["unsolvable_fraction"] == 0.0 and summary["unsolvable_draws"] == 16
+    code, out, _ = run_cli("info", path)
+    assert code == 0 and "unsolvable fraction" in out and "0.000 of 16 draws" in out
+    code, _, err = run_cli("sample-levels", "--env", "minigrid", "-n", 4, "--solvable-only", "--unsolvable-draws", -1,
+                           "-o", tmp_path / "bad.parquet")
+    assert code != 0 and "--unsolvable-draws must be 0 or more" in err and not (tmp_path / "bad.parquet").exists()
 
 
 def test_jaxnav_multi_solvable_for_every_agent(run_cli, tmp_path):
     path = tmp_path / "multi.parquet"
-    code, out, _ = run_cli("sample-levels", "--env", "jaxnav-multi", "-n", 200, "--solvable-only", "-o", path, "--json")
+    code, out, _ = run_cli("sample-levels", "--env", "jaxnav-multi", "-n", 200, "--solvable-only", "--unsolvable-draws",
+                           0, "-o", path, "--json")
     assert code == 0 and json.loads(out)["metrics"]["solvable"]["mean"] == 1.0
     level_set = levelsets.read(path)
     assert level_set.levels.start_pos.shape == (200, 4, 2)

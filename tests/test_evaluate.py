@@ -5,6 +5,7 @@ and `sfl eval` end to end on tiny trained runs."""
 import json
 import math
 import shutil
+import types
 
 import jax
 import jax.numpy as jnp
@@ -141,6 +142,10 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
     report = json.loads(out)
     assert set(report) == {"levels", "num_levels", "episodes", "runs", "warnings"} and report["episodes"] == 10
     assert report["warnings"] == [line for line in err.splitlines() if line.startswith("warning")]
+    for run in ("dr", "sfl"):  # trained at the cpu preset's 25 walls, evaluated on 60-wall levels
+        assert report["warnings"].count(f"warning: {run} trained at n_walls 25, evaluating levels of n_walls 60 (give "
+                                        f"--levels with a set of the trained distribution: sfl sample-levels --env "
+                                        f"minigrid --set n_walls=25 -n 16 --solvable-only -o levels.parquet)") == 1
     assert report["num_levels"] == 16
     alphas = ["0.01", "0.1", "1", "2", "5", "10", "20", "50", "100"]  # Minigrid's default list
     for row, seeds in zip(report["runs"], ([0, 1], [0])):
@@ -189,6 +194,53 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
     assert (tmp_path / "test.png").stat().st_size > 0
     code, out, _ = run_cli("eval", sfl)
     assert code == 0 and "StandardMaze" in out and "mean" in out
+
+
+def stand_in(label, env_name="minigrid", **params):
+    """A trained run as the evaluation inputs see it, trained at env params `params` (nothing trained)."""
+    env = envs.make(env_name, **params)
+    trainer = types.SimpleNamespace(env=env, env_params=env.default_params)
+    return types.SimpleNamespace(label=label, imported=False, env_name=env_name,
+                                 trained=types.SimpleNamespace(trainer=trainer))
+
+
+def test_the_default_level_set_is_the_training_distribution():
+    """Without --levels: the shipped set of the runs' training distribution, else the paper's (the first)."""
+    shipped = lambda *runs: inputs.shipped_levels(runs[0].env_name, runs).name
+    assert shipped(stand_in("a", n_walls=25)) == "minigrid-25walls-10k.parquet"
+    assert shipped(stand_in("a", n_walls=60)) == shipped(stand_in("a")) == "minigrid-10k.parquet"
+    assert shipped(stand_in("a", n_walls=25, max_steps=100)) == "minigrid-25walls-10k.parquet"  # not a level param
+    assert shipped(stand_in("a", n_walls=40)) == "minigrid-10k.parquet"  # no set matches: the default
+    assert shipped(stand_in("a", n_walls=25), stand_in("b", n_walls=60)) == "minigrid-10k.parquet"  # runs differ
+    assert shipped(stand_in("a", "jaxnav", fill=0.3)) == "jaxnav-fill0.3-10k.parquet"
+    assert shipped(stand_in("a", "jaxnav", fill=0.3, max_v=2.0)) == "jaxnav-fill0.3-10k.parquet"  # dynamics
+    assert shipped(stand_in("a", "jaxnav")) == "jaxnav-10k.parquet"
+    for name in ("minigrid", "jaxnav"):  # each set holds what the env declares it for
+        for path in inputs.declared_levels(name):
+            level_set = levelsets.read(path, expected_env=name)
+            assert len(level_set) == 10_000 and level_set.column("solvable").all()
+            assert inputs.shipped_levels(name, [stand_in("a", name, **level_set.metadata["env_params"])]) == path
+
+
+def test_a_run_of_another_distribution_is_warned_about():
+    warned = []
+    level_set = inputs.load_levels(None, [stand_in("forty", n_walls=40), stand_in("sixty")], warned.append, count=5)
+    assert level_set.path.name == "minigrid-10k.parquet" and len(level_set) == 5
+    assert warned == ["warning: forty trained at n_walls 40, evaluating levels of n_walls 60 (give --levels with a "
+                      "set of the trained distribution: sfl sample-levels --env minigrid --set n_walls=40 -n 5 "
+                      "--solvable-only -o levels.parquet)"]
+    warned.clear()
+    inputs.load_levels(None, [stand_in("easy", n_walls=25)], warned.append, count=5)
+    assert warned == []  # trained on the set's distribution
+    nav = levelsets.read(levelsets.shipped_path("jaxnav-10k.parquet")).head(3)
+    assert inputs.distribution_warnings([stand_in("jaxnav-dr", "jaxnav", fill=0.3)], nav) == [
+        "warning: jaxnav-dr trained at fill 0.3, evaluating levels of fill up to 0.6 (give --levels with a set of the "
+        "trained distribution: sfl sample-levels --env jaxnav --set fill=0.3 -n 3 --solvable-only -o levels.parquet)"]
+    assert inputs.distribution_warnings([stand_in("fast", "jaxnav", max_v=2.0)], nav) == [
+        "warning: fast is evaluated with the level set's max_v 1.0 (trained at max_v 2.0; the rollouts use the level "
+        "set's params) (give --levels with a set of the trained params: sfl sample-levels --env jaxnav --set "
+        "max_v=2.0 -n 3 --solvable-only -o levels.parquet)"]
+    assert inputs.distribution_warnings([stand_in("nav", "jaxnav")], nav) == []
 
 
 def test_bad_input(run_cli, tiny_minigrid_runs, level_file, tmp_path):

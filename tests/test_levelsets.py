@@ -203,10 +203,40 @@ def test_hand_designed_sets_rebuild_from_their_sources_in_the_repository(tmp_pat
         assert rebuilt_meta == shipped_meta, name
 
 
-@pytest.mark.parametrize("name", ["jaxnav", "jaxnav-multi"])
-def test_shipped_jaxnav_sets_regenerate(name):
-    shipped = levelsets.read(levelsets.shipped_path(f"{name}-10k.parquet"), expected_env=name)
+@pytest.mark.parametrize("file, name, overrides", [
+    ("jaxnav-10k.parquet", "jaxnav", {}), ("jaxnav-multi-10k.parquet", "jaxnav-multi", {}),
+    ("jaxnav-fill0.3-10k.parquet", "jaxnav", {"fill": 0.3}), ("minigrid-25walls-10k.parquet", "minigrid", {"n_walls": 25})])
+def test_shipped_sampled_sets_regenerate(file, name, overrides):
+    """Each is `sfl sample-levels --env NAME -n 10000 --seed 0 --solvable-only [--set K=V]`: its params, its
+    generator settings and its first 256 levels (the prefix property) are those of the command."""
+    shipped = levelsets.read(levelsets.shipped_path(file), expected_env=name)
     assert len(shipped) == 10_000 and shipped.column("solvable").all()
-    env = envs.make(name)
+    env = envs.make(name, **overrides)
+    assert shipped.params == env.default_params
+    generator = {key: value for key, value in shipped.metadata["generator"].items() if key != "unsolvable_fraction"}
+    assert generator == {"kind": "sample", "seed": 0, "n": 10_000, "solvable_only": True,
+                         "max_attempts": generate.MAX_ATTEMPTS, "unsolvable_draws": generate.UNSOLVABLE_DRAWS}
     (chunk,) = generate.sample_levels(env, env.default_params, 256, seed=0, solvable_only=True)
     assert_same_levels(chunk.levels, jax.tree.map(lambda x: x[:256], shipped.levels))  # the prefix property
+
+
+def test_unsolvable_fraction_is_of_the_training_sampler(tmp_path):
+    """A solvable-only set records the fraction of the first D plain draws of its seed that `is_solvable`
+    rejects: the unsolvable rows among the first D levels of the same set without solvable-only (counted
+    here by hand), not of JaxNav's restricted solvable sampler (accepted at every draw). The sizes are the
+    shipped-set tests' (their programs are compiled once)."""
+    plain = generate.write_level_set(tmp_path / "plain.parquet", "jaxnav", 256, seed=0)
+    unsolvable = int((~levelsets.read(tmp_path / "plain.parquet").column("solvable")).sum())
+    assert 0 < unsolvable < 256
+    assert plain["unsolvable_fraction"] == unsolvable / 256 and plain["unsolvable_draws"] == 256
+    kept = generate.write_level_set(tmp_path / "kept.parquet", "jaxnav", 256, seed=0, solvable_only=True,
+                                    unsolvable_draws=256)
+    assert kept["acceptance_rate"] == 1.0  # its solvable-only draws say nothing of the training sampler
+    assert kept["unsolvable_fraction"] == unsolvable / 256 and kept["unsolvable_draws"] == 256
+    assert kept["generator"]["unsolvable_fraction"] == unsolvable / 256
+    assert levelsets.summarize(tmp_path / "kept.parquet")["unsolvable_fraction"] == unsolvable / 256  # sfl info
+    skipped = generate.write_level_set(tmp_path / "skip.parquet", "minigrid", 300, seed=1, solvable_only=True,
+                                       unsolvable_draws=0)
+    assert "unsolvable_fraction" not in skipped and "unsolvable_fraction" not in skipped["generator"]
+    with pytest.raises(SflError, match="--unsolvable-draws must be 0 or more"):
+        generate.write_level_set(tmp_path / "bad.parquet", "minigrid", 8, seed=0, solvable_only=True, unsolvable_draws=-1)

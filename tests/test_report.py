@@ -151,7 +151,9 @@ def test_runs_ledger_config_and_warnings(made, copies):
     assert "ppo.lr" not in differing and not any(key.startswith("versions") for key in differing)
     warnings = report["warnings"]
     assert any(line.startswith("one seed: sfl ") for line in warnings)
-    assert sum("n_walls 25 in training, 60 in the levels" in line for line in warnings) == 2  # the shipped set's 60
+    # Trained at the cpu preset's 25 walls: evaluated on the shipped 25-wall set, with no distribution warning.
+    assert report["levels"].endswith("minigrid-25walls-10k.parquet") and report["level_params"]["n_walls"] == 25
+    assert not any("evaluating levels of" in line for line in warnings)
     assert all(f"warning: {line}" in err for line in warnings)
     (headline,) = report["headline"]
     assert headline["run"] == "sfl" and headline["alpha"] == "10"  # the α nearest 10 %

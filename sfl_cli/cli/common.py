@@ -137,6 +137,9 @@ def print_summary(summary: dict, title: str) -> None:
     table.add_row("levels", f"{summary['levels']:,}")
     if "acceptance_rate" in summary:
         table.add_row("acceptance rate", f"{summary['acceptance_rate']:.3f}")
+    if "unsolvable_fraction" in summary:
+        table.add_row("unsolvable fraction", f"{summary['unsolvable_fraction']:.3f} of {summary['unsolvable_draws']:,} "
+                      f"draws of the training sampler")
     for name, stats in summary["metrics"].items():
         if stats["count"] == 0:
             table.add_row(name, "—")

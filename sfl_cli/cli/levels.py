@@ -38,10 +38,19 @@ def sample_levels(
                                                   "from an xminigrid benchmark file on disk (e.g. "
                                                   "~/.xland_minigrid/high_3m_v3), N of them chosen by --seed "
                                                   "without replacement; nothing is downloaded."),
+    unsolvable_draws: Optional[int] = typer.Option(None, "--unsolvable-draws", metavar="D",
+                                         help="With --solvable-only: measure the unsolvable fraction of the env's "
+                                         "training sampler on its first D plain draws of --seed (the first D levels "
+                                         "of the same set without --solvable-only; jaxnav's --solvable-only draws "
+                                         "goals in the start's free component instead) and store it in the set's "
+                                         "generator metadata (default 2000; 0: do not measure). Without --solvable-only the set "
+                                         "itself is the draws."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout: {path, env, "
                                  "env_params, generator, levels, columns, metrics: {column: {count, mean, min, max}}, "
-                                 "...}, with acceptance_rate for a sampled set."),
+                                 "...}, with acceptance_rate for a sampled set and unsolvable_fraction, "
+                                 "unsolvable_draws: the fraction of draws of the training sampler that the env's "
+                                 "solvability check rejects, and how many draws it was measured on."),
 ):
     """Sample a level set and store it as Parquet (one row per level)."""
     from sfl_cli import atomic, envs, generate
@@ -61,7 +70,9 @@ def sample_levels(
                                                          force=force, on_chunk=on_chunk)
         else:
             summary = generate.write_level_set(output, env, n, seed, solvable_only, overrides, force=force,
-                                               on_chunk=on_chunk)
+                                               on_chunk=on_chunk,
+                                               unsolvable_draws=generate.UNSOLVABLE_DRAWS if unsolvable_draws is None
+                                               else unsolvable_draws)
     print_json(summary) if as_json else print_summary(summary, f"wrote {summary['levels']:,} levels")
 
 

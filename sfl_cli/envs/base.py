@@ -45,7 +45,13 @@ class Environment:
     test_sets: ClassVar[dict[str, tuple]] = {}
     default_test_set: ClassVar[str | None] = None
     alphas: ClassVar[tuple[float, ...]] = (1, 2, 5, 10, 20, 50, 100)  # `sfl cvar`'s default α (%)
-    shipped_levels: ClassVar[str | None] = None  # the default evaluation level set (a file name or path as above)
+    # The evaluation level sets (file names or paths as above), one per training distribution; the first is
+    # the default (the paper's distribution). `sfl cvar` evaluates a run on the one whose stored params equal
+    # the run's in `level_params` (evaluate/inputs.py). A single name is one set.
+    shipped_levels: ClassVar[tuple[str, ...] | str | None] = None
+    # The params that define the level distribution (what the level generator reads), each with how a level
+    # set's value reads in a warning ("{}": the value), e.g. {"fill": "fill up to {}"}; None: every param.
+    level_params: ClassVar[dict[str, str] | None] = None
 
     @classmethod
     def network(cls, **sizes):

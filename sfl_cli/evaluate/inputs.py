@@ -158,22 +158,88 @@ def common_env(runs: list[EvalRun]) -> str:
     return names.pop()
 
 
-def shipped_levels(env_name: str) -> Path:
-    """The env's default evaluation level set (`Environment.shipped_levels`); SflError if it has none."""
+def declared_levels(env_name: str) -> list[Path]:
+    """The env's evaluation level sets (`Environment.shipped_levels`), the default first."""
     from sfl_cli.evaluate import testsets
 
     declared = envs.env_class(env_name).shipped_levels
-    path = None if declared is None else testsets.declared_path(declared)
-    if path is None or not path.exists():
-        raise SflError(f"no shipped level set for {env_name}{f' ({path.name})' if path else ''}; give one with --levels")
-    return path
+    names = () if declared is None else (declared,) if isinstance(declared, str) else tuple(declared)
+    return [testsets.declared_path(name) for name in names]
+
+
+def training_params(run) -> dict:
+    """The env params a trained run trained with (its resolved config's), as a plain dict; {} for imported
+    results, which do not record them."""
+    if run.imported:
+        return {}
+    trainer = run.trained.trainer
+    return trainer.env.params_to_dict(trainer.env_params)
+
+
+def _defines_levels(env_name: str, key: str) -> bool:
+    """Whether env param `key` defines the level distribution (`Environment.level_params`; None: every one)."""
+    declared = envs.env_class(env_name).level_params
+    return declared is None or key in declared
+
+
+def shipped_levels(env_name: str, runs: list | tuple = ()) -> Path:
+    """The shipped level set to evaluate `runs` on: the env's set whose stored env params equal the trained
+    runs' training params in every param that defines the level distribution; the default (the first,
+    the paper's distribution) when none matches or the runs trained on different distributions. SflError
+    if the env ships none."""
+    paths = [path for path in declared_levels(env_name) if path.exists()]
+    if not paths:
+        declared = declared_levels(env_name)
+        raise SflError(f"no shipped level set for {env_name}{f' ({declared[0].name})' if declared else ''}; "
+                       f"give one with --levels")
+    trained = [{key: value for key, value in training_params(run).items() if _defines_levels(env_name, key)}
+               for run in runs if not run.imported]
+    if trained and all(params == trained[0] for params in trained):
+        for path in paths:
+            stored = levelsets.read_metadata(path)[0]["env_params"]
+            if all(stored.get(key) == value for key, value in trained[0].items()):
+                return path
+    return paths[0]
+
+
+def distribution_warnings(runs: list, level_set) -> list[str]:
+    """One line per trained run whose training env params differ from the level set's: the params that
+    define the level distribution (the evaluation is then not on the distribution trained on), and the
+    others (the rollouts use the level set's params, e.g. JaxNav's robot dynamics), with the command that
+    samples a set of the run's params."""
+    env = envs.env_class(level_set.env_name)
+    stored = level_set.metadata["env_params"]
+    lines = []
+    for run in runs:
+        trained = training_params(run)
+        differing = [key for key in trained if key in stored and trained[key] != stored[key]]
+        if not differing:
+            continue
+        distribution = [key for key in differing if _defines_levels(level_set.env_name, key)]
+        others = [key for key in differing if key not in distribution]
+        said = []
+        if distribution:
+            words = env.level_params or {}
+            said.append(f"trained at {', '.join(f'{key} {trained[key]}' for key in distribution)}, evaluating levels "
+                        f"of {', '.join(words.get(key, key + ' {}').format(stored[key]) for key in distribution)}")
+        if others:
+            said.append(f"is evaluated with the level set's {', '.join(f'{key} {stored[key]}' for key in others)} "
+                        f"(trained at {', '.join(f'{key} {trained[key]}' for key in others)}; the rollouts use the "
+                        f"level set's params)")
+        sets = " ".join(f"--set {key}={trained[key]}" for key in differing)
+        lines.append(f"warning: {run.label} {'; and '.join(said)} (give --levels with a set of the trained "
+                     f"{'distribution' if distribution else 'params'}: sfl sample-levels --env {level_set.env_name} "
+                     f"{sets} -n {len(level_set)} --solvable-only -o levels.parquet)")
+    return lines
 
 
 def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | None = None) -> levelsets.LevelSet:
-    """The level set to evaluate on (default: the env's shipped 10,000 solvable levels), checked against
-    the runs' env; only its first `count` levels when given. Imported results alone are evaluated on their
-    own level set (`imported.ImportedLevels`); beside trained runs, on the trained runs' level set, which
-    must be theirs (the same digest). Results on different level sets are an error."""
+    """The level set to evaluate on (default: the env's shipped 10,000 solvable levels of the runs'
+    training distribution, `shipped_levels`), checked against the runs' env, with a warning for each
+    trained run whose training params differ from the set's (`distribution_warnings`); only its first
+    `count` levels when given. Imported results alone are evaluated on their own level set
+    (`imported.ImportedLevels`); beside trained runs, on the trained runs' level set, which must be theirs
+    (the same digest). Results on different level sets are an error."""
     if count is not None and count < 1:
         raise SflError(f"--num-levels must be at least 1, got {count}")
     env_name = common_env(runs)
@@ -184,7 +250,7 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | 
         imported_results.same_level_set(runs)
         return imported[0].levels()
     if path is None:
-        path = shipped_levels(env_name)
+        path = shipped_levels(env_name, runs)
     level_set = levelsets.read(path)
     if level_set.env_name != env_name:
         raise SflError(f"{runs[0].label} is a {env_name} run but {path} holds {level_set.env_name} levels; "
@@ -203,6 +269,8 @@ def load_levels(path, runs: list[EvalRun], warn=lambda text: None, count: int | 
         raise SflError(f"{path} has level_id values outside [0, 2^32)")
     if imported:
         imported_results.same_level_set(runs, level_set, results_cache.levels_digest(level_set))
+    for line in distribution_warnings(runs, level_set):
+        warn(line)
     unsolvable = int(np.sum(~level_set.column("solvable").astype(bool)))
     if unsolvable:
         warn(f"warning: {unsolvable} of {len(level_set)} levels in {path} are unsolvable; they count as failures "

@@ -125,26 +125,6 @@ def _config(run) -> dict:
     return {} if run.imported else getattr(run.trained, "config", None) or {}
 
 
-def run_env_params(run) -> dict:
-    """The env parameters a run trained with ({} for an input that does not say)."""
-    trainer = None if run.imported else getattr(run.trained, "trainer", None)
-    return {} if trainer is None else trainer.env.params_to_dict(trainer.env_params)
-
-
-def distribution_warnings(runs, level_set) -> list[str]:
-    """One line per run whose training env parameters differ from the level set's (other distribution)."""
-    levels = level_set_params(level_set)
-    lines = []
-    for run in runs:
-        trained = run_env_params(run)
-        differing = [key for key in trained if key in levels and trained[key] != levels[key]]
-        if differing:
-            shown = ", ".join(f"{key} {trained[key]} in training, {levels[key]} in the levels" for key in differing)
-            lines.append(f"{run.label} trained on another level distribution than {Path(str(level_set.path)).name} "
-                         f"holds ({shown}): the evaluation measures transfer, not the training distribution")
-    return lines
-
-
 def imported_warnings(runs) -> list[str]:
     """One line when some runs are imported results: nothing here says what they were trained with."""
     imported = [run.label for run in runs if run.imported]
@@ -317,7 +297,7 @@ def build(texts: list[str], levels=None, num_levels: int | None = None, episodes
     warnings += inputs.status_warnings(runs)
     level_set = inputs.load_levels(levels, runs, warnings.append, num_levels)
     episodes = inputs.episodes_of(runs, level_set, episodes, warnings.append)
-    warnings += distribution_warnings(runs, level_set) + one_seed_warnings(runs, bootstrap) + imported_warnings(runs)
+    warnings += one_seed_warnings(runs, bootstrap) + imported_warnings(runs)
     chosen = risk.validate_alphas(alphas or risk.default_alphas(env))
     log(f"report on {len(runs)} run(s), {len(level_set):,} levels of {level_set.path}, {episodes or 'unrecorded'} episodes per level "
         f"(cached results reused)")

@@ -64,7 +64,12 @@ class JaxNav(base.Environment):
                  "multi": ("jaxnav_test_maps.parquet", "multi", None)}
     default_test_set = "single"
     alphas = (1, 2, 5, 10, 20, 50, 100)
-    shipped_levels = "jaxnav-10k.parquet"
+    # The paper's fill 0.6 (the default) and the cpu preset's 0.3 (docs/levelsets.md).
+    shipped_levels = ("jaxnav-10k.parquet", "jaxnav-fill0.3-10k.parquet")
+    # What the level generator reads (a level's walls are uniform in 0 .. fill × interior cells, hence "up to");
+    # robot_side is read by ACCEL's editor only, the dynamics and rewards not at all.
+    level_params = {"height": "height {}", "width": "width {}", "num_agents": "{} robots",
+                    "fill": "fill up to {}"}
 
     @classmethod
     def network(cls, **sizes):
@@ -137,7 +142,7 @@ class JaxNavMulti(JaxNav):
     presets = {**JaxNav.presets, "cpu": {**JaxNav.presets["cpu"], "ppo.num_envs": 16}}
     default_test_set = "multi"
     alphas = (0.1, 1, 2, 5, 10, 20, 50, 100)
-    shipped_levels = "jaxnav-multi-10k.parquet"
+    shipped_levels = ("jaxnav-multi-10k.parquet",)
 
     @property
     def num_agents(self) -> int:

@@ -53,7 +53,9 @@ class MinigridMaze(base.Environment):
     test_sets = {"holdout": ("minigrid_holdout.parquet", None, None)}
     default_test_set = "holdout"
     alphas = (0.01, 0.1, 1, 2, 5, 10, 20, 50, 100)
-    shipped_levels = "minigrid-10k.parquet"
+    # The paper's 60 walls (the default) and the cpu preset's 25 (docs/levelsets.md).
+    shipped_levels = ("minigrid-10k.parquet", "minigrid-25walls-10k.parquet")
+    level_params = {"height": "height {}", "width": "width {}", "n_walls": "n_walls {}"}
 
     @classmethod
     def network(cls, **sizes):

@@ -86,7 +86,7 @@ class XLand(base.Environment):
     # paper §2.2 and JaxUED; paper §7.4 and Appendix B: ACCEL has no ruleset editor, Perfect Regret no solvability check; the paper trains these.
     curricula = ("dr", "plr", "sfl")
     alphas = (1, 2, 5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 95, 100)
-    shipped_levels = "xland-10k.parquet"
+    shipped_levels = ("xland-10k.parquet",)
 
     @classmethod
     def network(cls, **sizes):
