@@ -96,7 +96,7 @@ def test_info(run_cli):
     info = json.loads(out)
     assert code == 0 and info["env"] == "minigrid" and info["levels"] == 8 and "name" in info["columns"]
     code, out, _ = run_cli("info", SHIPPED / "minigrid-10k.parquet")
-    assert code == 0 and "10,000" in out
+    assert code == 0 and "10,000" in out and "unsolvable fraction" in out and "of 2,000 draws" in out  # stored
 
 
 def test_render(run_cli, tmp_path):

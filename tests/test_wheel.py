@@ -11,7 +11,10 @@ import sysconfig
 import tomllib
 from pathlib import Path
 
+from sfl_cli.evaluate import inputs
+
 ROOT = Path(__file__).resolve().parents[1]
+BUILT_IN = ("minigrid", "jaxnav", "jaxnav-multi", "xland")
 
 
 def test_pyproject_lists_every_package():
@@ -67,10 +70,15 @@ def test_installed_wheel_evaluates_on_its_shipped_sets(tmp_path, tiny_minigrid_r
     code, out, _ = run_cli("eval", run_dir, "--json")
     assert code == 0 and test_set == json.loads(out)
 
+    # Every evaluation set an env declares is in the wheel.
+    shipped = {path.name for path in Path(installed[1]).parent.glob("*.parquet")}
+    assert shipped == {path.name for path in (ROOT / "levelsets").glob("*.parquet")}
+    assert {path.name for name in BUILT_IN for path in inputs.declared_levels(name)} <= shipped
+    # The tiny run trained at the cpu preset's 25 walls: the 25-wall set.
     robustness = json.loads(run(bin_dir / "sfl", "cvar", run_dir, "--num-levels", 10, "--json", cwd=outside, env=env))
-    assert robustness["levels"] == str(Path(installed[1]).parent / "minigrid-10k.parquet")
+    assert robustness["levels"] == str(Path(installed[1]).parent / "minigrid-25walls-10k.parquet")
     assert robustness["num_levels"] == 10
     code, out, _ = run_cli("cvar", run_dir, "--num-levels", 10, "--json")
     in_checkout = json.loads(out)
-    assert code == 0 and in_checkout["levels"] == str(ROOT / "levelsets" / "minigrid-10k.parquet")
+    assert code == 0 and in_checkout["levels"] == str(ROOT / "levelsets" / "minigrid-25walls-10k.parquet")
     assert robustness["runs"] == in_checkout["runs"]

@@ -19,8 +19,11 @@ RUNS_HELP = ("A run directory written by `sfl train` (all its seeds), or some of
              "RUN:seed=0,2; or a directory of imported results written by `sfl import-results` (docs/import.md). "
              "Runs are labelled by directory name.")
 LEVELS_HELP = ("Level set to evaluate on (Parquet, of the runs' env). Default: the env's 10,000 solvable levels "
-               "shipped with sfl (minigrid-10k.parquet, jaxnav-10k.parquet, jaxnav-multi-10k.parquet, "
-               "xland-10k.parquet; the repository's levelsets/, installed as package data).")
+               "shipped with sfl of the distribution the runs trained on (minigrid-10k.parquet, 60 walls, or "
+               "minigrid-25walls-10k.parquet; jaxnav-10k.parquet, fill 0.6, or jaxnav-fill0.3-10k.parquet; "
+               "jaxnav-multi-10k.parquet; xland-10k.parquet; the repository's levelsets/, installed as package "
+               "data); the paper's when none matches or the runs differ. A run trained at other env params than "
+               "the set's gets a warning.")
 NUM_LEVELS_HELP = ("Evaluate on the first N levels of the set only (a quicker, noisier estimate; the "
                    "published protocol uses all 10,000).")
 EPISODES_HELP = "Independent episodes per level and pass, run in parallel to completion."
@@ -166,7 +169,8 @@ def cvar(
                                  "per_seed}}}]}; se is null for one seed. --ci adds ci, ci_level, bootstrap_samples "
                                  "to each {mean, se, per_seed} and ci_over per run; --compare adds reference and "
                                  "differences: [{run, reference, mean_success, cvar: {α: {value, ci...}}}]. warnings: the lines "
-                                 "warned on stderr (unfinished runs, unmatched compute, other package versions)."),
+                                 "warned on stderr (unfinished runs, unmatched compute, other package versions, runs "
+                                 "trained at other env params than the level set's)."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Draw CVaR against α (log x, mean ± SE over seeds or "
                                         "the --ci interval, one line per run) and mean success per run into this "
                                         "image file."),

@@ -96,7 +96,7 @@ def export_results(
                              "(columns run, method, seed, pass, level_id, success, return, env, level_set, "
                              "levels_digest, episodes; docs/import.md)."),
     levels: Optional[Path] = typer.Option(None, "--levels", help="The level set the run was evaluated on (default: "
-                                          "the env's shipped 10,000 levels, as for `sfl cvar`)."),
+                                          "the env's shipped 10,000 levels of the run's training distribution, as for `sfl cvar`)."),
     num_levels: Optional[int] = typer.Option(None, "--num-levels", metavar="N", help="As given to `sfl cvar`: its "
                                              "first N levels."),
     episodes: int = typer.Option(10, "--episodes", help="As given to `sfl cvar`."),
