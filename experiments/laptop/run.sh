@@ -97,7 +97,8 @@ once() {
   if [ -s "$file" ]; then return; fi
   say "${*:1:2} -> $file ($(cut -d' ' -f1-3 /proc/loadavg))"
   mkdir -p "$(dirname "$file")"
-  "$@" > "$file.partial" && mv "$file.partial" "$file"
+  if ! "$@" > "$file.partial"; then rm -f "$file.partial"; say "failed: $* (see above)"; return 1; fi
+  mv "$file.partial" "$file"
   if [ "$commit" = 1 ]; then git add -- "$file" "$(dirname "$file")"/.. > /dev/null 2>&1 || true
     git commit -q -m "laptop artifact: $(basename "$file")" -- "$plots" > /dev/null 2>&1 || true; fi
 }
@@ -115,6 +116,7 @@ evaluate() {
   local group=$1 table=$2 fraction=$3 label figures="$plots/laptop-$1-$2"
   label=$table; [ "$fraction" = 1 ] || label="$table-$fraction"
   local runs=() name
+  mkdir -p "$figures/data"
   for name in $(names "$group" "$label"); do runs+=("$out/$label/$name"); done
   [ ${#runs[@]} -gt 0 ] || { say "no run of $group reached $label"; return; }
   for name in "${runs[@]}"; do
@@ -165,7 +167,7 @@ group() {
   esac
   # shellcheck disable=SC2086
   once "$plots/laptop-$group-steps/data/distribution.json" sfl sample-levels --env "$env" $params -n "$draws" --seed 7 \
-    -o "$out/levels/$group-draws.parquet" --json
+    -o "$out/levels/$group-draws.parquet" --force --json
   if [ ! -s "$plots/laptop-$group-time/data/report.json" ]; then
     say "train $group: sfl sweep $spec --only name=$group-* ($(cut -d' ' -f1-3 /proc/loadavg))"
     sfl sweep "$spec" --out "$out" --only "name=$group-*" > /dev/null
@@ -182,13 +184,13 @@ mkdir -p "$out/levels" "$out/results" "$plots"
 # programs instead of compiling them again (compilation is outside the ledger's wall time either way).
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
-TIMEFORMAT="%R %U %S"
+# CPU seconds (user + system) of this shell and of its children that have ended (/proc/PID/stat fields 14-17).
+cpu_seconds() { awk -v tick="$(getconf CLK_TCK)" '{printf "%.1f", ($14 + $15 + $16 + $17) / tick}' "/proc/$$/stat"; }
 for name in "${groups[@]}"; do
   say "group $name; results in $out, figures in $plots/laptop-$name-{steps,time}"
-  exec 3>&2
-  times_line=$( { time group "$name" 2>&3 >&3; } 2>&1 )
-  exec 3>&-
-  read -r real user system <<< "${times_line##*$'\n'}"
-  echo "$(date -u +%FT%TZ) $name wall ${real}s cpu user ${user}s system ${system}s on $(nproc) cores" >> "$plots/laptop-cpu-time.log"
+  cpu_before=$(cpu_seconds) wall_before=$SECONDS
+  group "$name"
+  echo "$(date -u +%FT%TZ) $name wall $((SECONDS - wall_before)) s, CPU $(awk -v a="$(cpu_seconds)" -v b="$cpu_before" \
+    'BEGIN {printf "%.0f", a - b}') s (user + system, $(nproc) cores)" >> "$plots/laptop-cpu-time.log"
 done
 say "done: figures and data in $plots/laptop-*, one page per table: $plots/laptop-*-report.html"
