@@ -76,13 +76,17 @@ def preset(env: str, method: str, name: str = "paper") -> dict[str, Any]:
                            allow_new_env_params=True)
 
 
-def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+def flatten(tree: dict, prefix: str = "", keep: tuple[str, ...] = (), keep_empty: bool = False) -> dict[str, Any]:
+    """A nested mapping as dotted keys: {"ppo": {"lr": 1}} and {"ppo.lr": 1} alike -> {"ppo.lr": 1}. The
+    mappings at the dotted keys in `keep` stay whole (a config's "env.params", which the env validates);
+    an empty mapping is dropped, or kept as a value with `keep_empty`."""
     out = {}
     for key, value in tree.items():
-        if isinstance(value, dict) and not (prefix + key == "env.params"):
-            out.update(_flatten(value, f"{prefix}{key}."))
+        name = prefix + key
+        if isinstance(value, dict) and name not in keep and (value or not keep_empty):
+            out.update(flatten(value, f"{name}.", keep, keep_empty))
         else:
-            out[prefix + key] = value
+            out[name] = value
     return out
 
 
@@ -119,7 +123,7 @@ def apply_overrides(config: dict, overrides: dict[str, Any], allow_new_env_param
     """A copy of `config` with dotted-key overrides applied. `env.params.KEY` passes env parameters
     through (the env validates them); any other key must exist."""
     config = copy.deepcopy(config)
-    valid = _flatten(config)
+    valid = flatten(config, keep=("env.params",))
     for key, value in overrides.items():
         if key.startswith("env.params.") and allow_new_env_params:
             config["env"]["params"][key[len("env.params."):]] = value
@@ -145,7 +149,7 @@ def load_toml(path) -> dict[str, Any]:
         raise SflError(f"config file {path} does not exist")
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise SflError(f"config file {path} is not valid TOML: {error}")
-    return _flatten(data)
+    return flatten(data, keep=("env.params",))
 
 
 def resolve(env: str, method: str, preset_name: str = "paper", config_file=None,

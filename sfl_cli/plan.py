@@ -3,12 +3,12 @@ definitions, its lr schedule's plans, its time budget and the config a `--resume
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import jax
 
 from sfl_cli import curricula, envs
+from sfl_cli.runs import parse_duration
 from sfl_cli.evaluate import testsets
 
 
@@ -23,29 +23,6 @@ def schedule_plans(config: dict) -> list[tuple[int, int]]:
     first = history[0]["updates_before"] if history else config["ppo"]["updates"]
     return [(0, first)] + [(entry["from_update"], entry["updates_total"]) for entry in history
                            if entry["updates_total"] != entry["updates_before"]]
-
-
-def parse_duration(text: str) -> float | None:
-    """'90s', '30m', '2h', '1h30m' or plain seconds -> seconds; '' -> None."""
-    from sfl_cli.errors import SflError
-
-    text = (text or "").strip().lower()
-    if not text:
-        return None
-    total, number = 0.0, ""
-    for char in text:
-        if char.isdigit() or char == ".":
-            number += char
-        elif char in "smh" and number:
-            total += float(number) * {"s": 1, "m": 60, "h": 3600}[char]
-            number = ""
-        else:
-            raise SflError(f"cannot read the duration {text!r}; write e.g. 90s, 30m, 2h or 1h30m")
-    if number:
-        total += float(number)
-    if not math.isfinite(total) or total <= 0:
-        raise SflError(f"the duration {text!r} must be positive")
-    return total
 
 
 RESUME_OPTIONS = ("updates", "time_budget", "step_budget")

@@ -20,6 +20,7 @@ import contextlib
 import datetime
 import errno
 import json
+import math
 import os
 import socket
 import time
@@ -92,6 +93,45 @@ class RunLocked(SflError):
     """The run directory is being trained by another process."""
 
     exit_code = 75  # EX_TEMPFAIL (sysexits.h): try again later
+
+
+def parse_duration(text: str) -> float | None:
+    """A time budget: '90s', '30m', '2h', '1h30m' or plain seconds -> seconds; '' -> None."""
+    text = (text or "").strip().lower()
+    if not text:
+        return None
+    total, number = 0.0, ""
+    for char in text:
+        if char.isdigit() or char == ".":
+            number += char
+        elif char in "smh" and number:
+            total += float(number) * {"s": 1, "m": 60, "h": 3600}[char]
+            number = ""
+        else:
+            raise SflError(f"cannot read the duration {text!r}; write e.g. 90s, 30m, 2h or 1h30m")
+    if number:
+        total += float(number)
+    if not math.isfinite(total) or total <= 0:
+        raise SflError(f"the duration {text!r} must be positive")
+    return total
+
+
+def stopped_by(status: dict) -> str:
+    """Why a run's training ended, from its status.json: "finished" (all its updates), "imported" (results
+    trained elsewhere), "step budget", "time budget", "stopped" (another reason, e.g. a kill caught in time),
+    "unfinished" (no final status: killed, or still running) or "unknown" (no state at all)."""
+    state = status.get("state")
+    if state in ("finished", "imported"):  # imported results: trained elsewhere, not known here
+        return state
+    if state != "stopped":
+        return "unfinished" if state is not None else "unknown"
+    step_budget, total = status.get("step_budget"), status.get("total_env_steps")
+    if step_budget is not None and total is not None and total >= step_budget:
+        return "step budget"
+    time_budget = parse_duration(status.get("time_budget") or "")
+    if time_budget is not None and (status.get("wall_seconds") or 0) >= time_budget:
+        return "time budget"
+    return "stopped"
 
 
 _HELD: dict[Path, dict] = {}  # resolved lock path -> this process's holder record

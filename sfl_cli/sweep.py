@@ -31,7 +31,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
-from sfl_cli import runs
+from sfl_cli import config as configuration, runs
 from sfl_cli.errors import SflError
 
 SWEEP_FILE = "sweep.json"
@@ -160,14 +160,12 @@ def _step_budget(value, where: _Where, key: str = "step_budget") -> int | None:
 
 
 def _time_budget(value, where: _Where, key: str = "time_budget") -> str | None:
-    from sfl_cli.plan import parse_duration
-
     if value is None or value == "":
         return None
     if not isinstance(value, str):
         raise where.error(f"{key} must be a duration string (e.g. \"30m\", \"2h\"), got {value!r}", key)
     try:
-        parse_duration(value)
+        runs.parse_duration(value)
     except SflError as error:
         raise where.error(str(error), key) from None
     return value
@@ -177,29 +175,18 @@ def _set_strings(table, where: _Where, key: str = "set") -> list[tuple[str, str]
     if not isinstance(table, dict):
         raise where.error(f"{key} must be a table of config keys, e.g. {key} = {{ \"ppo.lr\" = 1e-4 }}", key)
     pairs = []
-    for name, value in _flatten(table).items():
+    for name, value in configuration.flatten(table).items():
         if isinstance(value, bool):
             value = str(value).lower()
         pairs.append((name, "null" if value is None else str(value)))
     return pairs
 
 
-def _flatten(tree: dict, prefix: str = "") -> dict:
-    """{"ppo": {"lr": 1}} and {"ppo.lr": 1} alike -> {"ppo.lr": 1} (env.params stays one level deeper)."""
-    out = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
-
-
 def load(spec_path, out: str | os.PathLike | None = None, executor: str | None = None,
          concurrent: int | None = None) -> Sweep:
     """The sweep a spec file describes, every run validated (config resolved, as `sfl train` would) before
     anything starts. `out`, `executor` and `concurrent` override the spec's [sweep] table."""
-    from sfl_cli import config as configuration, curricula, envs
+    from sfl_cli import curricula, envs
 
     spec_path = Path(spec_path)
     try:
@@ -382,15 +369,14 @@ def stored_runs(out) -> dict[str, dict]:
     return runs.read_json(path)["runs"]
 
 
+# The budget (and snapshot directory) of each of `runs.stopped_by`'s reasons a sweep stops for.
+STOPPED_BY = {"finished": "updates", "step budget": "steps", "time budget": "time"}
+
+
 def stopped_by(status: dict) -> str | None:
-    """Which limit ended the run: "updates" (finished), "steps" or "time" (a budget), or None."""
-    if status.get("state") == "finished":
-        return "updates"
-    if status.get("state") != "stopped":
-        return None
-    if status.get("step_budget") is not None and status.get("total_env_steps", 0) >= status["step_budget"]:
-        return "steps"
-    return "time" if status.get("time_budget") else None
+    """Which limit ended the run: "updates" (finished), "steps" or "time" (a budget), or None
+    (`runs.stopped_by` in the sweep's words)."""
+    return STOPPED_BY.get(runs.stopped_by(status))
 
 
 def snapshot_path(out: Path, kind: str, name: str) -> Path:
@@ -568,7 +554,7 @@ def _ignore_usr2() -> None:
 def default_concurrency(todo: list[Run]) -> int:
     """Runs at once on this machine: one per core, at most as many as fit in the available memory
     (each run's estimated memory, `sfl_cli.memory`, plus 1 GiB for the process and its compiler)."""
-    from sfl_cli import config as configuration, memory
+    from sfl_cli import memory
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     try:
@@ -629,13 +615,11 @@ def slurm_executor(sweep: Sweep):
         import submitit
     except ImportError:
         raise SflError("the slurm executor needs submitit: pip install \"sfl-cli[cluster]\"") from None
-    from sfl_cli.plan import parse_duration
-
     executor = submitit.AutoExecutor(folder=str(sweep.out.absolute() / "slurm" / "%j"), cluster="slurm")
     parameters = {"name": f"sfl-{sweep.out.absolute().name}", "nodes": 1, "tasks_per_node": 1}
     for key, value in sweep.slurm.items():
         if key == "time":
-            value = max(1, round(parse_duration(str(value)) / 60))
+            value = max(1, round(runs.parse_duration(str(value)) / 60))
         parameters[SLURM_KEYS[key]] = value
     executor.update_parameters(**parameters)
     return executor

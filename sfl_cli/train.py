@@ -25,7 +25,8 @@ from flax.training.train_state import TrainState
 
 from sfl_cli import curricula, distributed, envs, levelsets, rollout
 from sfl_cli import ledger as compute
-from sfl_cli.plan import env_steps_per_update, parse_duration, schedule_plans
+from sfl_cli.plan import env_steps_per_update, schedule_plans
+from sfl_cli.runs import parse_duration
 from sfl_cli.agents import policy, ppo
 from sfl_cli.curricula import scores
 from sfl_cli.evaluate import testsets

@@ -117,3 +117,14 @@ def test_an_env_gives_only_what_differs_from_the_published_ppo_settings(monkeypa
 
 if __name__ == "__main__":  # rewrite the record after a deliberate change to a published setting
     RECORD.write_text(resolved_configs())
+
+
+def test_flatten_by_hand():
+    tree = {"ppo": {"lr": 1, "clip": {"eps": 0.2}}, "env": {"name": "minigrid", "params": {"n_walls": 3}},
+            "method": "dr", "trackers": {}}
+    assert configuration.flatten(tree) == {"ppo.lr": 1, "ppo.clip.eps": 0.2, "env.name": "minigrid",
+                                           "env.params.n_walls": 3, "method": "dr"}
+    assert configuration.flatten(tree, keep=("env.params",), keep_empty=True) == {
+        "ppo.lr": 1, "ppo.clip.eps": 0.2, "env.name": "minigrid", "env.params": {"n_walls": 3}, "method": "dr",
+        "trackers": {}}
+    assert configuration.flatten({"ppo.lr": 1, "ppo": {"epochs": 2}}) == {"ppo.lr": 1, "ppo.epochs": 2}

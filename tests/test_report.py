@@ -163,15 +163,6 @@ def test_runs_ledger_config_and_warnings(made, copies):
     assert made_by["command"].startswith("sfl report ") and made_by["packages"]["sfl"] == made_by["sfl_version"]
 
 
-def test_why_a_run_stopped():
-    assert reporting.stopped_by({"state": "finished"}) == "finished"
-    assert reporting.stopped_by({"state": "stopped", "step_budget": 100, "total_env_steps": 104}) == "step budget"
-    assert reporting.stopped_by({"state": "stopped", "step_budget": 100, "total_env_steps": 50,
-                                 "time_budget": "2m", "wall_seconds": 121.0}) == "time budget"
-    assert reporting.stopped_by({"state": "stopped", "time_budget": "2m", "wall_seconds": 30.0}) == "stopped"
-    assert reporting.stopped_by({"state": "running"}) == "unfinished"
-
-
 def test_page_is_self_contained_and_its_numbers_are_the_json(made):
     page, report, err = made
     text = page.read_text()

@@ -101,3 +101,18 @@ def test_a_file_in_the_way_is_refused(tmp_path):
     with pytest.raises(runs.SflError, match="exists and is not a directory"):
         with runs.writing(tmp_path / "file"):
             pass
+
+
+def test_why_a_run_stopped():
+    """One reading of status.json, for `sfl report` (its words) and `sfl sweep` (its budgets)."""
+    from sfl_cli import sweep
+
+    cases = [({"state": "finished"}, "finished", "updates"),
+             ({"state": "stopped", "step_budget": 100, "total_env_steps": 104}, "step budget", "steps"),
+             ({"state": "stopped", "step_budget": 100, "total_env_steps": 50, "time_budget": "2m",
+               "wall_seconds": 121.0}, "time budget", "time"),
+             ({"state": "stopped", "time_budget": "2m", "wall_seconds": 30.0}, "stopped", None),
+             ({"state": "running"}, "unfinished", None), ({"state": "interrupted"}, "unfinished", None),
+             ({"state": "imported"}, "imported", None), ({}, "unknown", None)]
+    for status, words, budget in cases:
+        assert (runs.stopped_by(status), sweep.stopped_by(status)) == (words, budget), status

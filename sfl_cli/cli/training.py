@@ -131,7 +131,7 @@ def train(
         if score is not None:
             overrides[configuration.score_key(method)] = score
         if time_budget is not None:
-            plan.parse_duration(time_budget)
+            runs.parse_duration(time_budget)
             overrides["run.time_budget"] = time_budget
         if step_budget is not None:
             overrides["run.step_budget"] = str(step_budget)

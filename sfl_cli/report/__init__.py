@@ -20,7 +20,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from sfl_cli import provenance as provenance_of_installed, runs as run_files
+from sfl_cli import config as configuration, provenance as provenance_of_installed, runs as run_files
 from sfl_cli.errors import SflError
 
 CURVE_METRICS = ("test_success", "mean_return")
@@ -57,26 +57,6 @@ def _full_status(run) -> dict:
     return run_files.read_json(path) if path is not None and path.exists() else dict(run.status)
 
 
-def stopped_by(status: dict) -> str:
-    """Why a run's training ended: "finished" (all its updates), "imported" (results trained elsewhere),
-    "step budget", "time budget", "stopped" (another reason, e.g. a kill caught in time) or "unfinished" (no
-    final status: killed, or still running)."""
-    state = status.get("state")
-    if state in ("finished", "imported"):  # imported results: trained elsewhere, not known here
-        return state
-    if state != "stopped":
-        return "unfinished" if state is not None else "unknown"
-    from sfl_cli.plan import parse_duration
-
-    step_budget, total = status.get("step_budget"), status.get("total_env_steps")
-    if step_budget is not None and total is not None and total >= step_budget:
-        return "step budget"
-    time_budget = parse_duration(status.get("time_budget") or "")
-    if time_budget is not None and (status.get("wall_seconds") or 0) >= time_budget:
-        return "time budget"
-    return "stopped"
-
-
 def run_rows(runs) -> list[dict]:
     """The runs table: method, env, seeds, state, why it stopped, updates and the compute ledger."""
     rows = []
@@ -84,28 +64,19 @@ def run_rows(runs) -> list[dict]:
         status = _full_status(run)
         rows.append({"run": run.label, "path": str(_run_dir(run) or getattr(run, "path", "")), "method": run.method,
                      "env": run.env_name, "seeds": run.seeds, "state": status.get("state"),
-                     "stopped_by": stopped_by(status), "updates_done": status.get("updates_done"),
+                     "stopped_by": run_files.stopped_by(status), "updates_done": status.get("updates_done"),
                      "updates_total": status.get("updates_total"), "step_budget": status.get("step_budget"),
                      "time_budget": status.get("time_budget"),
                      **{key: status.get(key) for key in LEDGER_KEYS}})
     return rows
 
 
-def _flatten(config: dict, prefix: str = "") -> dict:
-    flat = {}
-    for key, value in config.items():
-        if isinstance(value, dict) and value:
-            flat.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
-
-
 def config_differences(runs) -> list[dict]:
     """[{key, values: [one per run, None where a run lacks the key]}] for every config key whose value is
     not the same in all runs (package versions and the resume history aside); a list or mapping as compact
     JSON text."""
-    flat = [_flatten({key: value for key, value in _config(run).items() if key not in NOT_CONFIG}) for run in runs]
+    flat = [configuration.flatten({key: value for key, value in _config(run).items() if key not in NOT_CONFIG},
+                                 keep_empty=True) for run in runs]
     keys = list(dict.fromkeys(key for config in flat for key in config))
     differing = []
     for key in keys:
