@@ -191,12 +191,28 @@ def writing(run_dir, log=lambda text: None):
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
         raise SflError(f"{run_dir} exists and is not a directory")
-    path = _lock_path(run_dir)
+    refused = lambda record: RunLocked(
+        f"{run_dir} is being trained by {describe_holder(record)}; wait for it to end, or stop it (kill -TERM "
+        f"PID on that host: it checkpoints) and continue with `sfl train --resume {run_dir}`")
+    with holding(_lock_path(run_dir), run_dir, refused, "a second writer", log) as record:
+        yield record
+
+
+@contextlib.contextmanager
+def holding(path, name, refused, second: str, log=lambda text: None, reentrant: bool = True):
+    """The one lock primitive: hold the POSIX record lock on the file `path` (created, with its folder) for
+    the block, its holder record {pid, host, since} written in it; or raise `refused(the holder's record)`.
+    Re-entrant within the process (POSIX locks never conflict within one), or, with reentrant=False,
+    refused there too. `name` is what the lock guards and `second` what it keeps out (a second writer), for
+    the warnings: where there are no locks, and on taking over a dead holder's record."""
+    path = Path(path).resolve()
     if path in _HELD:
+        if not reentrant:
+            raise refused(dict(_HELD[path]))
         yield dict(_HELD[path])
         return
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
         descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as error:
         raise SflError(f"cannot create the lock file {path}: {error.strerror}")
@@ -204,7 +220,7 @@ def writing(run_dir, log=lambda text: None):
         import fcntl
     except ImportError:
         os.close(descriptor)
-        log(f"warning: this system has no POSIX file locks; a second writer of {run_dir} would not be refused")
+        log(f"warning: this system has no POSIX file locks; {second} of {name} would not be refused")
         yield {}
         return
     locked = True
@@ -215,18 +231,16 @@ def writing(run_dir, log=lambda text: None):
                 break
             except OSError as error:
                 if error.errno not in (errno.EACCES, errno.EAGAIN):  # ENOLCK, EOPNOTSUPP, ENOSYS: no locks here
-                    log(f"warning: cannot lock {path} ({error.strerror}); a second writer of {run_dir} "
-                        f"would not be refused (see docs/runs.md)")
+                    log(f"warning: cannot lock {path} ({error.strerror}); {second} of {name} would not be refused "
+                        f"(see docs/runs.md)")
                     locked = False
                     break
                 if attempt == LOCK_TRIES - 1:
-                    raise RunLocked(f"{run_dir} is being trained by {describe_holder(_read_holder(descriptor))}; "
-                                    f"wait for it to end, or stop it (kill -TERM PID on that host: it checkpoints) "
-                                    f"and continue with `sfl train --resume {run_dir}`")
+                    raise refused(_read_holder(descriptor))
                 time.sleep(LOCK_PAUSE)
         previous = _read_holder(descriptor)
         if previous and locked:
-            log(f"taking over {run_dir} from {describe_holder(previous)}, which ended without releasing it")
+            log(f"taking over {name} from {describe_holder(previous)}, which ended without releasing it")
         record = {"pid": os.getpid(), "host": socket.gethostname(),
                   "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
         os.ftruncate(descriptor, 0)

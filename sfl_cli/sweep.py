@@ -23,7 +23,6 @@ import re
 import shlex
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -445,26 +444,13 @@ def plan(sweep: Sweep, chosen: list[Run] | None = None) -> list[tuple[Run, tuple
 
 @contextlib.contextmanager
 def lock(out: Path):
-    """One driver per experiment directory: an advisory lock (flock) on EXP/.sweep.lock, held while the
-    sweep runs or submits; a second `sfl sweep` on it is refused."""
-    import fcntl
-
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / ".sweep.lock", "a+") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = handle.read().strip() or "another process"
-            raise SflError(f"{out} is being run by another `sfl sweep` ({holder}); wait for it, or watch it with "
-                           f"`sfl sweep status {out}`") from None
-        handle.truncate(0)
-        handle.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-        handle.flush()
-        try:
-            yield
-        finally:
-            handle.truncate(0)
+    """One driver per experiment directory: the run directories' lock (`runs.holding`) on EXP/.sweep.lock,
+    held while the sweep runs or submits; a second `sfl sweep` on it is refused, in this process too."""
+    refused = lambda record: SflError(
+        f"{out} is being run by another `sfl sweep` ({runs.describe_holder(record)}); wait for it, or watch it "
+        f"with `sfl sweep status {out}`")
+    with runs.holding(Path(out) / ".sweep.lock", out, refused, "a second `sfl sweep`", reentrant=False):
+        yield
 
 
 def environment(sweep: Sweep) -> dict:
