@@ -171,7 +171,7 @@ def test_bad_specs_name_their_line_and_start_nothing(tmp_path, run_cli, text, ex
 
 
 def test_slurm_without_sbatch_is_refused_before_anything_is_written(tmp_path, run_cli, monkeypatch):
-    monkeypatch.setattr(sweeps.shutil, "which", lambda name: None)  # a machine without SLURM's commands
+    monkeypatch.setattr(sweeps.slurm.shutil, "which", lambda name: None)  # a machine without SLURM's commands
     code, out, err = run_cli("sweep", write(tmp_path, GRID), "--executor", "slurm")
     assert code == 1 and "the slurm executor needs sbatch on PATH" in err and not (tmp_path / "exp").exists()
 

@@ -1,0 +1,144 @@
+"""The local executor: each run a chain of `sfl train` child processes (`RunJob`, also what SLURM runs), a
+pool of them at once."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from sfl_cli import config as configuration, runs
+from sfl_cli.errors import SflError
+from sfl_cli.sweep.experiment import log_path, next_step, run_dir
+from sfl_cli.sweep.spec import Run, Sweep, command_line
+
+
+def environment(sweep: Sweep) -> dict:
+    """The runs' environment: JAX's persistent compilation cache in EXP/jax-cache (or the spec's) unless
+    JAX_COMPILATION_CACHE_DIR is set, caching every program, so that every run after the first of a kind,
+    and every resume, loads its programs instead of compiling them."""
+    env = dict(os.environ)
+    if sweep.compilation_cache and "JAX_COMPILATION_CACHE_DIR" not in env:
+        env["JAX_COMPILATION_CACHE_DIR"] = str((sweep.out / sweep.compilation_cache).absolute())
+    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    return env
+
+
+class RunJob:
+    """One run, to its end: every `sfl train` it needs in turn (start or resume, then the next budget with
+    `snapshots`), each a child process logging to EXP/logs/NAME.log. The callable of both executors; on
+    SLURM, submitit calls `checkpoint` at preemption and at the time limit: the child is sent SIGTERM (it
+    checkpoints at its next update boundary) and the same job is requeued, to resume."""
+
+    program: list[str] | None = None  # the `sfl` to run (default this Python's `-m sfl_cli`; tests swap it)
+
+    def __init__(self, run: Run, out: Path, env: dict | None = None):
+        self.run, self.out, self.env = run, Path(out).absolute(), env
+        self.program = self.program  # the class's, as the instance's: it travels to a SLURM node with the job
+        self._child = None
+
+    def __getstate__(self):  # what submitit sends to the node: the run, not the child process
+        return {"run": self.run, "out": self.out, "env": self.env, "program": self.program, "_child": None}
+
+    def __call__(self) -> dict:
+        log = log_path(self.out, self.run)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        while (step := next_step(self.run, self.out)) is not None:
+            args, why = step
+            with open(log, "a") as handle:
+                handle.write(f"# {why}: {command_line(args)}\n")
+                handle.flush()
+                program = self.program or [sys.executable, "-m", "sfl_cli"]
+                # SLURM signals every process of the job at its time limit (submitit's USR2): only this
+                # process acts on it (`checkpoint`), so the child ignores it (and is sent SIGTERM instead).
+                # (A job on SLURM runs in one thread; the local executor's threads start no preexec_fn.)
+                on_slurm = "SLURM_JOB_ID" in os.environ
+                self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
+                                               env=self.env, preexec_fn=_ignore_usr2 if on_slurm else None)
+                code = self._child.wait()
+                self._child = None
+            if code != 0:
+                tail = log.read_text().strip().splitlines()[-1:] or [""]
+                raise SflError(f"run {self.run.name}: `{command_line(args)}` exited with {code} ({tail[0][:200]}); "
+                               f"log in {log}")
+        return runs.read_json(run_dir(self.out, self.run) / runs.STATUS)
+
+    def stop(self, timeout: float = 60.0) -> None:
+        """SIGTERM to the running `sfl train`, and wait for it to checkpoint and exit. Called from submitit's
+        signal handler while `__call__` waits on the child (holding Popen's wait lock), so this waits with
+        waitpid itself."""
+        child = self._child
+        if child is None or child.poll() is not None:
+            return
+        child.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                if os.waitpid(child.pid, os.WNOHANG)[0]:
+                    return
+            except ChildProcessError:
+                return
+            time.sleep(0.1)
+        child.kill()
+
+    def checkpoint(self, *args, **kwargs):
+        import submitit
+
+        self.stop()
+        job = RunJob(self.run, self.out, self.env)
+        job.program = self.program
+        return submitit.helpers.DelayedSubmission(job)
+
+
+def _ignore_usr2() -> None:
+    signal.signal(signal.SIGUSR2, signal.SIG_IGN)
+
+
+def default_concurrency(todo: list[Run]) -> int:
+    """Runs at once on this machine: one per core, at most as many as fit in the available memory
+    (each run's estimated memory, `sfl_cli.memory`, plus 1 GiB for the process and its compiler)."""
+    from sfl_cli import memory
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        available = next(int(line.split()[1]) * 1024 for line in open("/proc/meminfo")
+                         if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration):
+        available = None
+    need = 2**30
+    for run in todo:
+        overrides = {**dict(run.sets), "seeds": str(run.seeds), "seed": str(run.seed)}
+        config = configuration.resolve(run.env, run.method, run.preset, None, overrides)
+        need = max(need, 2**30 + memory.estimate(config)["total"])
+    fit = cores if available is None else max(1, available // need)
+    return max(1, min(cores, fit, len(todo) or 1))
+
+
+def run_local(sweep: Sweep, todo: list[Run], concurrent: int, on_event: Callable[[str, Run, Any], None]) -> dict:
+    """Runs `todo`, `concurrent` at a time, each as its RunJob; -> {name: status or the error's text}."""
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    env = environment(sweep)
+    results = {}
+    with ThreadPoolExecutor(max_workers=concurrent) as pool:
+        futures = {}
+        for run in todo:
+            futures[pool.submit(_local_job, RunJob(run, sweep.out, env), on_event)] = run
+        for future in as_completed(futures):
+            run = futures[future]
+            try:
+                results[run.name] = future.result()
+                on_event("done", run, results[run.name])
+            except SflError as error:
+                results[run.name] = str(error)
+                on_event("failed", run, str(error))
+    return results
+
+
+def _local_job(job: RunJob, on_event) -> dict:
+    on_event("start", job.run, None)
+    return job()
