@@ -27,6 +27,7 @@ from sfl_cli import curricula, distributed, envs, levelsets, rollout
 from sfl_cli import ledger as compute
 from sfl_cli.plan import env_steps_per_update, schedule_plans
 from sfl_cli.runs import parse_duration
+from sfl_cli.stopping import GracefulStop
 from sfl_cli.agents import policy, ppo
 from sfl_cli.curricula import scores
 from sfl_cli.evaluate import testsets
@@ -398,55 +399,6 @@ def probe_key(seed, update):
 
 _TRAINERS: dict[str, Trainer] = {}
 
-STOP_SIGNALS = ("SIGTERM", "SIGINT")
-
-
-class GracefulStop:
-    """While entered (in the main thread; elsewhere it does nothing): the first SIGTERM or SIGINT is only
-    noted (`signal`: its name), for the host loop to stop at the next update boundary with a checkpoint;
-    it also puts both signals back to the system's default, so a second one ends the process at once (the
-    atomic writes leave the last complete checkpoint whole). The previous handlers come back on exit."""
-
-    def __init__(self):
-        self.signal: str | None = None
-        self._previous: dict = {}
-
-    def __enter__(self):
-        import signal
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            for name in STOP_SIGNALS:
-                number = getattr(signal, name)
-                self._previous[number] = signal.signal(number, self._note)
-        return self
-
-    def _note(self, number, frame):
-        import signal
-
-        self.signal = signal.Signals(number).name
-        for other in self._previous:
-            signal.signal(other, signal.SIG_DFL)
-
-    def __exit__(self, *exc):
-        import signal
-
-        for number, handler in self._previous.items():
-            signal.signal(number, handler)
-        self._previous = {}
-        return False
-
-
-def exit_code(status: dict) -> int:
-    """The exit code of `sfl train` for its final status: 0 when finished or stopped by a budget, 128 + the
-    signal's number when interrupted (the shell's convention: 143 for SIGTERM, 130 for SIGINT)."""
-    import signal
-
-    if status.get("state") != "interrupted":
-        return 0
-    return 128 + getattr(signal, status.get("signal") or "SIGTERM", signal.SIGTERM).value
-
-
 def trainer_for(config: dict) -> Trainer:
     """One Trainer (and so one set of compiled functions) per compiled configuration: the seeds and
     the host-side `run` settings are not part of the program."""
@@ -467,9 +419,10 @@ def run(config: dict, run_dir, resume: bool = False, on_update=None, log=print) 
     """Train (or continue) the run in `run_dir`; returns its final status.
 
     While it trains, host 0 holds the run directory's writer lock (`runs.writing`; RunLocked if another
-    process holds it). SIGTERM or SIGINT stops it at the next update boundary (`GracefulStop`): it
-    checkpoints and returns the state "interrupted" with the signal's name (`exit_code`); `resume` goes on
-    from there as if nothing had happened. A budget stop ends in "stopped", the last update in "finished".
+    process holds it). SIGTERM or SIGINT stops it at the next update boundary (`stopping.GracefulStop`):
+    it checkpoints and returns the state "interrupted" with the signal's name (`stopping.exit_code`);
+    `resume` goes on from there as if nothing had happened. A budget stop ends in "stopped", the last update
+    in "finished".
 
     The compute ledger: every metrics row (per update and seed) carries the cumulative `train_env_steps`
     (the rollouts PPO trains on, a robust method's withheld ones too), `scoring_env_steps` (rolled only to

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from sfl_cli import config as configuration, levelsets, runs, train
+from sfl_cli import config as configuration, levelsets, runs, stopping, train
 from train_support import final_params, tiny, tiny_cli_sets
 
 # Two of the six compile-heavy combinations run in the slow tier (`pytest -m slow`) to keep the suite within
@@ -94,13 +94,13 @@ def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(
     status = train.run(config, tmp_path / "parts", on_update=send, log=told.append)
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
     assert status["state"] == "interrupted" and status["signal"] == "SIGTERM" and status["updates_done"] == 2
-    assert train.exit_code(status) == 128 + signal.SIGTERM == 143
+    assert stopping.exit_code(status) == 128 + signal.SIGTERM == 143
     assert json.loads((tmp_path / "parts" / "status.json").read_text()) == status
     assert any("SIGTERM: stopped after 2 of 4 updates" in line and "--resume" in line for line in told), told
     assert [r["update"] for r in runs.read_metrics(tmp_path / "parts")] == [0, 1]
     assert (tmp_path / "parts" / runs.LOCK).read_text() == ""  # released
     status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
-    assert status["state"] == "finished" and "signal" not in status and train.exit_code(status) == 0
+    assert status["state"] == "finished" and "signal" not in status and stopping.exit_code(status) == 0
     for x, y in zip(jax.tree.leaves(final_params(tmp_path / "whole", config, 0)),
                     jax.tree.leaves(final_params(tmp_path / "parts", config, 0))):
         np.testing.assert_array_equal(x, y)
@@ -112,14 +112,14 @@ def test_a_second_signal_is_left_to_the_system():
     """After the first SIGTERM or SIGINT both signals take the system's default action (the process ends at
     once: a test cannot let it happen in-process), and the previous handlers come back afterwards."""
     before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
-    with train.GracefulStop() as stopper:
+    with stopping.GracefulStop() as stopper:
         assert stopper.signal is None and signal.getsignal(signal.SIGINT) == stopper._note
         os.kill(os.getpid(), signal.SIGINT)
         assert stopper.signal == "SIGINT"
         assert signal.getsignal(signal.SIGTERM) == signal.getsignal(signal.SIGINT) == signal.SIG_DFL
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
-    assert train.exit_code({"state": "interrupted", "signal": "SIGINT"}) == 130
-    assert train.exit_code({"state": "stopped"}) == train.exit_code({"state": "finished"}) == 0
+    assert stopping.exit_code({"state": "interrupted", "signal": "SIGINT"}) == 130
+    assert stopping.exit_code({"state": "stopped"}) == stopping.exit_code({"state": "finished"}) == 0
 
 
 # Slow tier: `sfl train` in a process of its own compiles its program there (about a minute on 2 busy cores).

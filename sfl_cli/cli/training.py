@@ -88,7 +88,7 @@ def train(
     import time
 
     from sfl_cli import config as configuration
-    from sfl_cli import distributed, memory, plan, runs, trackers
+    from sfl_cli import distributed, memory, plan, runs, stopping, trackers
     from sfl_cli import train as training
 
     warnings = []  # the lines warned on stderr, for --json
@@ -161,7 +161,7 @@ def train(
             runs.create(run_dir, config)
         config = runs.without_environment(config)
         status = _train(config, run_dir, resume is not None, say)
-    code = training.exit_code(status)
+    code = stopping.exit_code(status)
     if distributed.is_writer():
         if as_json:
             print_json({"run": str(run_dir), **status, "warnings": warnings})
