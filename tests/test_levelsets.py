@@ -1,8 +1,6 @@
 """The Parquet level-set store and deterministic generation."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import duckdb
 import jax
@@ -15,8 +13,8 @@ import pytest
 from sfl_cli import envs, generate, levelsets
 from sfl_cli.envs.minigrid import parse_named_levels
 from sfl_cli.errors import SflError
+from script_support import ROOT, load_script
 
-ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ROOT / "levelsets" / "sources"
 
 
@@ -190,9 +188,7 @@ def test_a_checkout_reads_the_shipped_sets_from_levelsets():
 
 
 def test_hand_designed_sets_rebuild_from_their_sources_in_the_repository(tmp_path):
-    spec = importlib.util.spec_from_file_location("build_levelsets", ROOT / "scripts" / "build_levelsets.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
+    build = load_script("scripts/build_levelsets.py", "build_levelsets")
     build.build_minigrid_holdout(SOURCES / "minigrid_holdout.txt", tmp_path / "minigrid_holdout.parquet")
     build.build_jaxnav_test_maps(SOURCES / "jaxnav_test_maps.json", tmp_path / "jaxnav_test_maps.parquet")
     for name in ("minigrid_holdout.parquet", "jaxnav_test_maps.parquet"):

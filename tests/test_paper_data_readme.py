@@ -2,21 +2,11 @@
 (experiments/paper-data/tables.py makes them from the output of experiments/paper-data/run.sh), and the
 tables and claim verdicts are worked out right on small hand-made reports."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from script_support import load_script
 
-
-def load_tables():
-    spec = importlib.util.spec_from_file_location("paper_tables", ROOT / "experiments" / "paper-data" / "tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-tables = load_tables()
+tables = load_script("experiments/paper-data/tables.py", "paper_tables")
 
 
 def test_every_table_in_the_readme_is_its_data():

@@ -1,7 +1,6 @@
 """plots/README.md's tables are the committed `--json` files under plots/*/data/ (experiments/laptop/tables.py
 makes them), and the laptop pipeline runs end to end in its --quick form (slow tier)."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -10,18 +9,10 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from script_support import ROOT, load_script
+
 README = ROOT / "plots" / "README.md"
-
-
-def load_tables():
-    spec = importlib.util.spec_from_file_location("laptop_tables", ROOT / "experiments" / "laptop" / "tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-tables = load_tables()
+tables = load_script("experiments/laptop/tables.py", "laptop_tables")
 
 
 def test_every_table_in_plots_readme_is_its_data():
