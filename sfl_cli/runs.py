@@ -182,6 +182,20 @@ def holder(run_dir) -> dict | None:
         os.close(descriptor)
 
 
+def training_now(run_dir) -> tuple[dict | None, str | None]:
+    """(the holder's record, a one-line warning) when a process trains `run_dir` now (its lock is held), so
+    that what the run directory shows is partial; (None, None) when nobody does."""
+    record = holder(run_dir)
+    if record is None:
+        return None, None
+    path = Path(run_dir) / STATUS
+    status = read_json(path) if path.exists() else {}
+    done = "no update yet" if status.get("updates_done") is None else (
+        f"{status['updates_done']} of {status.get('updates_total', '?')} updates")
+    return record, (f"warning: {run_dir} is being trained now (by {describe_holder(record)}): showing what it has "
+                    f"written so far ({done})")
+
+
 @contextlib.contextmanager
 def writing(run_dir, log=lambda text: None):
     """Hold `run_dir`'s writer lock for the block (creating the directory), or raise RunLocked naming the
@@ -348,14 +362,16 @@ def version_warning(run_dirs, labels: list[str] | None = None) -> str | None:
 
 def summarize(run_dir) -> dict:
     """What `sfl info RUN_DIR` prints: the run, its status, `versions` and `device` (those it was started
-    with), `sessions` (`sessions`), `version_warning` (`version_warning`, or None), its last update's
-    metrics and its files."""
+    with), `sessions` (`sessions`), `version_warning` (`version_warning`, or None), `trained_by` and
+    `training_warning` (`training_now`: None unless a process trains it now), its last update's metrics and
+    its files."""
     config = read_config(run_dir)
     status = read_json(Path(run_dir) / STATUS) if (Path(run_dir) / STATUS).exists() else {}
     summary = {"path": str(run_dir), "env": config["env"]["name"], "method": config["method"],
                "preset": config["preset"], "seeds": config["seeds"], "status": status,
                "versions": config.get("versions"), "device": config.get("device"), "sessions": sessions(config),
                "version_warning": version_warning([run_dir])}
+    summary["trained_by"], summary["training_warning"] = training_now(run_dir)
     metrics_path = Path(run_dir) / METRICS
     if metrics_path.exists():
         table = pq.read_table(metrics_path)

@@ -228,3 +228,26 @@ def test_ci_band_over_two_seeds_by_hand(dr_run, run_cli):
     assert again == json.loads(run_cli("curves", dr_run, "--metric", "mean_return", "--ci", 95, "--json")[1])
     code, out, err = run_cli("curves", dr_run, "--ci", 120)
     assert code == 1 and out == "" and "--ci 120" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_run_being_trained_says_so(dr_run, run_cli):
+    """`sfl curves` and `sfl info` on a run whose lock a process holds (here: this one) say so in one line on
+    stderr and name the holder in the JSON; once it is released they say nothing."""
+    runs.write_json(dr_run / runs.STATUS, {"state": "running", "updates_done": 3, "updates_total": 10})
+    with runs.writing(dr_run) as holder:
+        for command in (["curves", dr_run, "--metric", "mean_return"], ["info", dr_run]):
+            code, out, err = run_cli(*command, "--json")
+            lines = [line for line in err.splitlines() if "being trained now" in line]
+            assert code == 0 and len(lines) == 1, err
+            assert f"pid {holder['pid']}" in lines[0] and "(3 of 10 updates)" in lines[0]
+            report = json.loads(out)
+            if command[0] == "curves":
+                assert report["runs"][0]["trained_by"] == holder and report["warnings"] == lines
+            else:
+                assert report["trained_by"] == holder and report["training_warning"] == lines[0]
+    for command in (["curves", dr_run, "--metric", "mean_return"], ["info", dr_run]):
+        code, out, err = run_cli(*command, "--json")
+        assert code == 0 and "being trained" not in err
+        report = json.loads(out)
+        assert (report["runs"][0]["trained_by"], report["warnings"]) == (None, []) if command[0] == "curves" else (
+            report["trained_by"] is None)

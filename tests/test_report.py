@@ -123,7 +123,7 @@ def test_json_is_what_the_other_commands_print(made, copies):
         expected = json.loads(out)
         for row, label in zip(expected["runs"], ("dr", "sfl")):
             row["run"] = label
-        assert report["curves"][x] == expected
+        assert report["curves"][x] == without_warnings(expected, report)
     assert report["buffers"] is None and report["score_analysis"] == []  # trained with probe.every = 0
 
 

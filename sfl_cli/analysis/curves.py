@@ -183,7 +183,8 @@ def run_curves(run_dir, config: dict, metrics, x: str, smooth: int = 1, bootstra
 def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 1, per_level: bool = False,
            bootstrap=None) -> dict:
     """Curves of every run -> {x, x_label, env, smooth, band ("se", or "ci" with `bootstrap`: then also
-    ci_level, bootstrap_samples), metrics, runs: [run_curves(...)]}. SflError, one line naming every run's
+    ci_level, bootstrap_samples), metrics, runs: [run_curves(...) and trained_by: the process training it now,
+    or None], warnings: [a line per run being trained now]}. SflError, one line naming every run's
     missing metric or counter, when any is missing or the runs' envs differ."""
     _check_options(x, smooth)
     metrics = list(dict.fromkeys(metrics or DEFAULT_METRICS))
@@ -195,10 +196,13 @@ def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 
                 for problem in _missing(run_dir, schema, metrics, x)]
     if problems:
         raise SflError("; ".join(problems))
-    curves_of_runs = []
+    curves_of_runs, warnings = [], []
     for run_dir, config in zip(run_dirs, configs):
+        trained_by, warning = runs.training_now(run_dir)  # read while it trains: its curves end early
+        warnings += [warning] if warning else []
         try:
-            curves_of_runs.append(run_curves(run_dir, config, metrics, x, smooth, bootstrap))
+            curves_of_runs.append({**run_curves(run_dir, config, metrics, x, smooth, bootstrap),
+                                   "trained_by": trained_by})
         except SflError as error:
             problems.append(str(error))
     if problems:
@@ -206,4 +210,4 @@ def curves(run_dirs, metrics=DEFAULT_METRICS, x: str = DEFAULT_X, smooth: int = 
     band = {"band": "se"} if bootstrap is None else {"band": "ci", "ci_level": bootstrap.level,
                                                     "bootstrap_samples": bootstrap.samples}
     return {"x": x, "x_label": f"{x} ({X_AXES[x]})", "env": env, "smooth": smooth, **band, "metrics": metrics,
-            "runs": curves_of_runs}
+            "runs": curves_of_runs, "warnings": warnings}

@@ -161,8 +161,9 @@ def training_curves(
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE", help="Draw one panel per metric, one line "
                                         "per run with a band of ± SE over seeds, into this image file."),
     as_json: bool = typer.Option(False, "--json", help="Print {x, x_label, env, smooth, band, metrics, runs: [{run, "
-                                 "env, method, seeds, metrics: {M: {x, mean, se, per_seed: {seed: [...]}}}}]} "
-                                 "on stdout; se is null where fewer than two seeds have a value."),
+                                 "env, method, seeds, metrics: {M: {x, mean, se, per_seed: {seed: [...]}}}, "
+                                 "trained_by}], warnings} on stdout; se is null where fewer than two seeds have a "
+                                 "value; trained_by names the process training a run now (its curves end early)."),
     smooth: int = typer.Option(1, "--smooth", metavar="W", help="Replace each seed's curve, before the mean over "
                                "seeds, by its trailing moving average over W points: point i is the mean of points "
                                "i-W+1..i (fewer at the start). 1: no smoothing."),
@@ -188,6 +189,8 @@ def training_curves(
     if plot is not None:
         atomic.check_writable(plot)
     report = analysis.curves(run_dirs, metrics, x, smooth, per_level, bootstrap)
+    for warning in report["warnings"]:
+        stderr.print(warning, highlight=False, markup=False, soft_wrap=True)
     if plot is not None:
         from sfl_cli.plotting.curves import curves_figure
 

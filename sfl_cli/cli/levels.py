@@ -72,17 +72,19 @@ def info(
                                         "words: xland's goal, rules and objects."),
     as_json: bool = typer.Option(False, "--json", help="Print the same summary as JSON on stdout (a level "
                                  "set: path, env, env_params, generator, levels, metrics; a run: its env, method, "
-                                 "preset, seeds, status and last update)."),
+                                 "preset, seeds, status, trained_by (the process training it now, or null) and "
+                                 "last update)."),
 ):
     """Show what a level set holds (env, params, generator, count, metrics) or summarise a run (with the
     versions of sfl, jax, jaxlib, flax, optax, numpy and pyarrow and the device it trained on; a warning
-    on stderr when the installed versions differ)."""
+    on stderr when the installed versions differ, and one when a process is training the run now)."""
     if path.is_dir():
         from sfl_cli import runs
 
         summary = runs.summarize(path)
-        if summary["version_warning"]:
-            stderr.print(summary["version_warning"], highlight=False, markup=False, soft_wrap=True)
+        for warning in (summary["training_warning"], summary["version_warning"]):
+            if warning:
+                stderr.print(warning, highlight=False, markup=False, soft_wrap=True)
         print_json(summary) if as_json else print_run(summary)
         return
     from sfl_cli import levelsets

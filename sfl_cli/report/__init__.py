@@ -151,7 +151,8 @@ def _curve_metrics(run_dirs) -> tuple[list[str], list[str]]:
 
 
 def training_curves(runs, smooth: int, bootstrap) -> dict:
-    """`analysis.curves` of the logged metrics against each counter the runs have -> {counter: report}."""
+    """`analysis.curves` of the logged metrics against each counter the runs have -> {counter: report}; its
+    warnings (a run being trained now) are the evaluation's too (`inputs.status_warnings`), so not repeated."""
     from sfl_cli.analysis import curves
 
     run_dirs = [_run_dir(run) for run in runs]
@@ -163,6 +164,7 @@ def training_curves(runs, smooth: int, bootstrap) -> dict:
     reports = {}
     for x in axes:
         report = curves.curves(run_dirs, metrics, x, smooth, False, bootstrap)
+        report.pop("warnings")
         for row, run in zip(report["runs"], runs):
             row["run"] = run.label
         reports[x] = report
