@@ -1,9 +1,39 @@
 """Shared, compiled-once fixtures: tests reuse these rather than each compiling its own."""
 
-import jax
-import pytest
+import os
+import shutil
+import tempfile
 
-from sfl_cli import envs
+# The suite compiles hundreds of small programs and runs most for moments: on CPU, XLA's backend (LLVM)
+# optimisation is much of its time, so the tests compile at optimisation level 0 (what every test asserts
+# is unchanged; measured on the 2-core machine: 33 s of CPU in place of 53 s for two compile-bound tests of
+# tests/test_ledger.py, 48 s in place of 58 s for 80 PPO updates). The `sfl` processes the tests start
+# inherit it. A level set in XLA_FLAGS from outside is kept.
+# Level 0 changes some floats in their last bit: a test comparing bits with a file made by the default
+# compiler (a shipped level set) runs that part in a child process at the default level
+# (`script_support.default_compiler_environment`).
+from script_support import TEST_COMPILER_FLAG  # noqa: E402
+
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_COMPILER_FLAG}".strip()
+
+import jax  # noqa: E402  (after XLA_FLAGS, which XLA reads once)
+import pytest  # noqa: E402
+
+# One persistent compilation cache for the test session, which the `sfl` processes the tests start inherit
+# (JAX_COMPILATION_CACHE_DIR): a program the session compiled (the wheel's `sfl eval`, a subprocess's
+# `sfl train`) is loaded there, not compiled again. Removed at the end unless it was given from outside.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="sfl-tests-jax-cache-")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])  # before any compile
+
+from sfl_cli import envs  # noqa: E402
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _OWN_CACHE:
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

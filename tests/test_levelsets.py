@@ -13,7 +13,7 @@ import pytest
 from sfl_cli import envs, generate, levelsets
 from sfl_cli.envs.minigrid import parse_named_levels
 from sfl_cli.errors import SflError
-from script_support import ROOT, load_script
+from script_support import ROOT, default_compiler_environment, load_script
 
 SOURCES = ROOT / "levelsets" / "sources"
 
@@ -199,10 +199,30 @@ def test_hand_designed_sets_rebuild_from_their_sources_in_the_repository(tmp_pat
         assert rebuilt_meta == shipped_meta, name
 
 
+# Run by a child process under XLA's default optimisation level, as the shipped sets were made: JaxNav's
+# float positions differ in their last bit at the suite's level 0 (tests/conftest.py).
+REGENERATE = """
+import sys, jax, numpy as np
+from sfl_cli import envs, generate, levelsets
+name = sys.argv[1]
+shipped = levelsets.read(levelsets.shipped_path(f"{name}-10k.parquet"), expected_env=name)
+env = envs.make(name)
+(chunk,) = generate.sample_levels(env, env.default_params, 256, seed=0, solvable_only=True)
+prefix = jax.tree.map(lambda x: x[:256], shipped.levels)  # the prefix property
+for x, y in zip(jax.tree.leaves(chunk.levels), jax.tree.leaves(prefix), strict=True):
+    x, y = np.asarray(x), np.asarray(y)
+    assert x.dtype == y.dtype and x.shape == y.shape
+    np.testing.assert_array_equal(x, y)
+"""
+
+
 @pytest.mark.parametrize("name", ["jaxnav", "jaxnav-multi"])
 def test_shipped_jaxnav_sets_regenerate(name):
+    import subprocess
+    import sys
+
     shipped = levelsets.read(levelsets.shipped_path(f"{name}-10k.parquet"), expected_env=name)
     assert len(shipped) == 10_000 and shipped.column("solvable").all()
-    env = envs.make(name)
-    (chunk,) = generate.sample_levels(env, env.default_params, 256, seed=0, solvable_only=True)
-    assert_same_levels(chunk.levels, jax.tree.map(lambda x: x[:256], shipped.levels))  # the prefix property
+    done = subprocess.run([sys.executable, "-c", REGENERATE, name], capture_output=True, text=True,
+                          env=default_compiler_environment())
+    assert done.returncode == 0, done.stderr[-3000:]
