@@ -182,24 +182,23 @@ def test_anneal_on_gradient_steps_keeps_the_schedule_going():
 
 def test_resume_extends_and_refuses_what_would_change_the_run(run_cli, tmp_path):
     run = tmp_path / "run"
-    sets = tiny_cli_sets("minigrid")
-    assert run_cli("train", "--env", "minigrid", "--method", "dr", "--preset", "cpu", *sets, "--updates", 2,
-                   "--out", run)[0] == 0
+    sets = tiny_cli_sets("minigrid")  # its 4 updates: the program of test_step_budget_stops_at_..., compiled once
+    assert run_cli("train", "--env", "minigrid", "--method", "dr", "--preset", "cpu", *sets, "--out", run)[0] == 0
     before = (run / runs.CONFIG).read_bytes()
     for option in (["--set", "ppo.lr=1"], ["--seeds", 2], ["--method", "dr"], ["--preset", "cpu"], ["--score", "pvl"]):
         code, out, err = run_cli("train", "--resume", run, *option)
         assert code == 1 and out == "" and option[0] in err and len(err.strip().splitlines()) == 1
-    code, _, err = run_cli("train", "--resume", run, "--updates", 2)
-    assert code == 1 and "--updates 2" in err and "2 updates" in err
+    code, _, err = run_cli("train", "--resume", run, "--updates", 4)
+    assert code == 1 and "--updates 4" in err and "4 updates" in err
     assert (run / runs.CONFIG).read_bytes() == before
-    code, out, _ = run_cli("train", "--resume", run, "--updates", 3, "--json")
+    code, out, _ = run_cli("train", "--resume", run, "--updates", 5, "--json")
     status = json.loads(out)
-    assert code == 0 and status["updates_done"] == 3 and status["state"] == "finished"
+    assert code == 0 and status["updates_done"] == 5 and status["state"] == "finished"
     saved = json.loads((run / runs.CONFIG).read_text())
-    assert saved["ppo"]["updates"] == 3 and saved["history"][-1]["from_update"] == 2
-    assert saved["history"][-1]["updates_before"] == 2 and saved["history"][-1]["options"] == {"updates": 3}
+    assert saved["ppo"]["updates"] == 5 and saved["history"][-1]["from_update"] == 4
+    assert saved["history"][-1]["updates_before"] == 4 and saved["history"][-1]["options"] == {"updates": 5}
     rows = runs.read_metrics(run)
-    assert [row["update"] for row in rows] == [0, 1, 2] and rows[-1]["train_env_steps"] == 3 * TRAIN_STEPS
+    assert [row["update"] for row in rows] == [0, 1, 2, 3, 4] and rows[-1]["train_env_steps"] == 5 * TRAIN_STEPS
 
 
 def test_dry_run_writes_and_compiles_nothing(run_cli, tmp_path):

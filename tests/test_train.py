@@ -48,45 +48,42 @@ def test_run_directory(tmp_path, env, method):
         assert np.all(np.diff(buffer.column("score")) <= 0)  # kept best first
 
 
-def test_seeds_in_one_program_equal_single_seed_runs(tmp_path):
-    together = tiny("minigrid", "dr", seeds=2)  # the programs of test_run_directory and test_two_devices
-    single = tiny("minigrid", "dr", seed=1)
-    for name, config in (("together", together), ("single", single)):
-        runs.create(tmp_path / name, config)
-        train.run(config, tmp_path / name, log=lambda text: None)
-    a, b = final_params(tmp_path / "together", together, 1), final_params(tmp_path / "single", single, 1)
+def test_seeds_in_one_program_equal_single_seed_runs(tmp_path, tiny_minigrid_runs):
+    together = tiny("minigrid", "dr", seeds=2)  # the shared run's config (tests/conftest.py)
+    single = tiny("minigrid", "dr", seed=1)  # the program of test_run_directory
+    runs.create(tmp_path / "single", single)
+    train.run(single, tmp_path / "single", log=lambda text: None)
+    a, b = final_params(tiny_minigrid_runs["dr"], together, 1), final_params(tmp_path / "single", single, 1)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
-    other = final_params(tmp_path / "together", together, 0)
+    other = final_params(tiny_minigrid_runs["dr"], together, 0)
     assert not np.allclose(jax.tree.leaves(other)[0], jax.tree.leaves(a)[0])
 
 
-def test_resume_after_a_stop_equals_an_uninterrupted_run(tmp_path):
+def test_resume_after_a_stop_equals_an_uninterrupted_run(tmp_path, tiny_minigrid_runs):
     config = tiny("minigrid", "sfl")  # the configuration of test_run_directory: compiled once
-    runs.create(tmp_path / "whole", config)
-    train.run(config, tmp_path / "whole", log=lambda text: None)
+    whole_dir = tiny_minigrid_runs["sfl"]  # the uninterrupted run: this config, trained once (tests/conftest.py)
     stopped = {**config, "run": {**config["run"], "time_budget": "0.001s"}}  # stops after its first update
     runs.create(tmp_path / "parts", stopped)
     status = train.run(stopped, tmp_path / "parts", log=lambda text: None)
     assert status["state"] == "stopped" and status["updates_done"] == 1
     status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
     assert status["state"] == "finished"
-    for x, y in zip(jax.tree.leaves(final_params(tmp_path / "whole", config, 0)),
+    for x, y in zip(jax.tree.leaves(final_params(whole_dir, config, 0)),
                     jax.tree.leaves(final_params(tmp_path / "parts", config, 0))):
         np.testing.assert_array_equal(x, y)
-    whole, parts = runs.read_metrics(tmp_path / "whole"), runs.read_metrics(tmp_path / "parts")
+    whole, parts = runs.read_metrics(whole_dir), runs.read_metrics(tmp_path / "parts")
     assert [r["update"] for r in parts] == [0, 1, 2, 3]
     assert [r["loss"] for r in parts] == [r["loss"] for r in whole]
 
 
-def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(tmp_path):
+def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(tmp_path, tiny_minigrid_runs):
     """The signal arrives during update 2's callback (as from outside, between two updates): the run stops at
     that update boundary, checkpointed and "interrupted"; the signal handlers are put back; resuming gives
     the uninterrupted run's parameters and metrics bit for bit. (tests/test_train.py's slow tier sends it from
     outside, to `sfl train` itself.)"""
     config = tiny("minigrid", "sfl")  # compiled once, with test_run_directory
-    runs.create(tmp_path / "whole", config)
-    train.run(config, tmp_path / "whole", log=lambda text: None)
+    whole_dir = tiny_minigrid_runs["sfl"]  # the uninterrupted run: this config, trained once (tests/conftest.py)
     runs.create(tmp_path / "parts", config)
     before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     send = lambda done, total, row: os.kill(os.getpid(), signal.SIGTERM) if done == 2 else None
@@ -101,10 +98,10 @@ def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(
     assert (tmp_path / "parts" / runs.LOCK).read_text() == ""  # released
     status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
     assert status["state"] == "finished" and "signal" not in status and stopping.exit_code(status) == 0
-    for x, y in zip(jax.tree.leaves(final_params(tmp_path / "whole", config, 0)),
+    for x, y in zip(jax.tree.leaves(final_params(whole_dir, config, 0)),
                     jax.tree.leaves(final_params(tmp_path / "parts", config, 0))):
         np.testing.assert_array_equal(x, y)
-    whole, parts = runs.read_metrics(tmp_path / "whole"), runs.read_metrics(tmp_path / "parts")
+    whole, parts = runs.read_metrics(whole_dir), runs.read_metrics(tmp_path / "parts")
     assert [r["loss"] for r in parts] == [r["loss"] for r in whole] and len(parts) == 4
 
 
@@ -182,16 +179,16 @@ def _free_port() -> int:
 
 # Slow tier: two multi-device programs of their own compile for about a minute.
 @pytest.mark.slow
-def test_devices_and_hosts_equal_one_device(tmp_path):
+def test_devices_and_hosts_equal_one_device(tmp_path, tiny_minigrid_runs):
     """On two (forced host) devices two seeds spread one per device; on two processes joined by
     jax.distributed (one device each) one seed, which cannot spread, splits its env batch across the hosts.
     Both give the one-device result, and only host 0 writes and prints."""
     config = tiny("minigrid", "dr", seeds=2)
-    runs.create(tmp_path / "one", config)
-    train.run(config, tmp_path / "one", log=lambda text: None)
+    one = tiny_minigrid_runs["dr"]  # this config on one device (tests/conftest.py)
     command = [Path(sys.executable).parent / "sfl", "train", "--env", "minigrid", "--method", "dr", "--preset", "cpu",
                *tiny_cli_sets("minigrid")]
-    devices = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    devices = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2",
+               "JAX_PLATFORMS": "cpu"}
     hosts = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"localhost:{_free_port()}",
              "SFL_NUM_PROCESSES": "2"}
     launch = lambda args, environment: subprocess.Popen([*command, *args], stdout=subprocess.PIPE,
@@ -207,7 +204,7 @@ def test_devices_and_hosts_equal_one_device(tmp_path):
         status = json.loads((tmp_path / name / "status.json").read_text())
         assert len(status["devices"]) == 2 and status["sharding"] == mode, name
         for seed in seeds:
-            for x, y in zip(jax.tree.leaves(final_params(tmp_path / "one", config, seed)),
+            for x, y in zip(jax.tree.leaves(final_params(one, config, seed)),
                             jax.tree.leaves(final_params(tmp_path / name, config, seed))):
                 np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
 
