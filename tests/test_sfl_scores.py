@@ -99,6 +99,9 @@ def test_the_regret_refresh_rolls_the_learnability_refresh_episodes():
     assert np.all(np.isfinite(pvl)) and np.all(pvl >= 0)
 
 
+# Slow tier: a program of its own (SFL with another score); the default tier checks PVL's refresh by hand
+# (test_refresh_keeps_the_top_k_by_the_chosen_score) and trains SFL end to end (tests/test_train.py).
+@pytest.mark.slow
 def test_cli_trains_sfl_with_pvl(run_cli, tmp_path):
     # 6-step episodes in the 12-step scoring rollouts: every candidate completes one, so every level has a PVL
     code, _, err = run_cli("train", "--env", "minigrid", "--method", "sfl", "--score", "pvl", "--preset", "cpu",

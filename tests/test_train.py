@@ -16,12 +16,14 @@ import pytest
 from sfl_cli import config as configuration, levelsets, runs, stopping, train
 from train_support import final_params, tiny, tiny_cli_sets
 
-# Two of the six compile-heavy combinations run in the slow tier (`pytest -m slow`) to keep the suite within
-# its 10 minutes: jaxnav's DR program is the SFL one without the refresh, and multi-robot SFL adds nothing
-# the multi-robot DR run and single-robot SFL run do not check.
+# Three of the six compile-heavy combinations run in the slow tier (`pytest -m slow`) to keep the suite
+# within its 10 minutes: jaxnav's DR program is the SFL one without the refresh; multi-robot SFL adds nothing
+# the multi-robot DR run and single-robot SFL run do not check; and the default tier trains multi-robot
+# JaxNav end to end in tests/test_plr.py (Robust ACCEL through `sfl train`, its metrics and buffer checked).
 @pytest.mark.parametrize("env,method", [
     ("minigrid", "dr"), ("minigrid", "sfl"), pytest.param("jaxnav", "dr", marks=pytest.mark.slow), ("jaxnav", "sfl"),
-    ("jaxnav-multi", "dr"), pytest.param("jaxnav-multi", "sfl", marks=pytest.mark.slow)])
+    pytest.param("jaxnav-multi", "dr", marks=pytest.mark.slow),
+    pytest.param("jaxnav-multi", "sfl", marks=pytest.mark.slow)])
 def test_run_directory(tmp_path, env, method):
     evaluates = method == "sfl" and env != "jaxnav-multi"  # one test-set evaluation per env suffices
     config = tiny(env, method, **({"eval.every": 2} if evaluates else {}))  # every: host-side, same program
