@@ -144,9 +144,9 @@ def test_wrong_list_length_is_reported(tmp_path, written):
 def test_generation_is_deterministic_and_prefix_stable(minigrid):
     env, params = minigrid
     collect = lambda **kw: np.concatenate([c.levels.wall_map for c in generate.sample_levels(env, params, **kw)])
-    a = collect(n=50, seed=3, solvable_only=True, chunk_size=16)
-    b = collect(n=50, seed=3, solvable_only=True, chunk_size=64)
-    c = collect(n=20, seed=3, solvable_only=True)
+    a = collect(n=50, seed=3, solvable_only=True, chunk_size=16)  # chunks of 16, 16, 16 and 2 (padded)
+    b = collect(n=50, seed=3, solvable_only=True, chunk_size=25)
+    c = collect(n=20, seed=3, solvable_only=True, chunk_size=16)  # a's program: 2 compiled in all, not 3
     d = collect(n=50, seed=4, solvable_only=True, chunk_size=16)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a[:20], c)
