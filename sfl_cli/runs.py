@@ -20,6 +20,7 @@ import contextlib
 import datetime
 import errno
 import json
+import math
 import os
 import socket
 import time
@@ -94,6 +95,45 @@ class RunLocked(SflError):
     exit_code = 75  # EX_TEMPFAIL (sysexits.h): try again later
 
 
+def parse_duration(text: str) -> float | None:
+    """A time budget: '90s', '30m', '2h', '1h30m' or plain seconds -> seconds; '' -> None."""
+    text = (text or "").strip().lower()
+    if not text:
+        return None
+    total, number = 0.0, ""
+    for char in text:
+        if char.isdigit() or char == ".":
+            number += char
+        elif char in "smh" and number:
+            total += float(number) * {"s": 1, "m": 60, "h": 3600}[char]
+            number = ""
+        else:
+            raise SflError(f"cannot read the duration {text!r}; write e.g. 90s, 30m, 2h or 1h30m")
+    if number:
+        total += float(number)
+    if not math.isfinite(total) or total <= 0:
+        raise SflError(f"the duration {text!r} must be positive")
+    return total
+
+
+def stopped_by(status: dict) -> str:
+    """Why a run's training ended, from its status.json: "finished" (all its updates), "imported" (results
+    trained elsewhere), "step budget", "time budget", "stopped" (another reason, e.g. a kill caught in time),
+    "unfinished" (no final status: killed, or still running) or "unknown" (no state at all)."""
+    state = status.get("state")
+    if state in ("finished", "imported"):  # imported results: trained elsewhere, not known here
+        return state
+    if state != "stopped":
+        return "unfinished" if state is not None else "unknown"
+    step_budget, total = status.get("step_budget"), status.get("total_env_steps")
+    if step_budget is not None and total is not None and total >= step_budget:
+        return "step budget"
+    time_budget = parse_duration(status.get("time_budget") or "")
+    if time_budget is not None and (status.get("wall_seconds") or 0) >= time_budget:
+        return "time budget"
+    return "stopped"
+
+
 _HELD: dict[Path, dict] = {}  # resolved lock path -> this process's holder record
 LOCK_TRIES, LOCK_PAUSE = 10, 0.05  # a reader's probe holds a shared lock for microseconds: try a few times
 
@@ -142,6 +182,20 @@ def holder(run_dir) -> dict | None:
         os.close(descriptor)
 
 
+def training_now(run_dir) -> tuple[dict | None, str | None]:
+    """(the holder's record, a one-line warning) when a process trains `run_dir` now (its lock is held), so
+    that what the run directory shows is partial; (None, None) when nobody does."""
+    record = holder(run_dir)
+    if record is None:
+        return None, None
+    path = Path(run_dir) / STATUS
+    status = read_json(path) if path.exists() else {}
+    done = "no update yet" if status.get("updates_done") is None else (
+        f"{status['updates_done']} of {status.get('updates_total', '?')} updates")
+    return record, (f"warning: {run_dir} is being trained now (by {describe_holder(record)}): showing what it has "
+                    f"written so far ({done})")
+
+
 @contextlib.contextmanager
 def writing(run_dir, log=lambda text: None):
     """Hold `run_dir`'s writer lock for the block (creating the directory), or raise RunLocked naming the
@@ -151,12 +205,28 @@ def writing(run_dir, log=lambda text: None):
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
         raise SflError(f"{run_dir} exists and is not a directory")
-    path = _lock_path(run_dir)
+    refused = lambda record: RunLocked(
+        f"{run_dir} is being trained by {describe_holder(record)}; wait for it to end, or stop it (kill -TERM "
+        f"PID on that host: it checkpoints) and continue with `sfl train --resume {run_dir}`")
+    with holding(_lock_path(run_dir), run_dir, refused, "a second writer", log) as record:
+        yield record
+
+
+@contextlib.contextmanager
+def holding(path, name, refused, second: str, log=lambda text: None, reentrant: bool = True):
+    """The one lock primitive: hold the POSIX record lock on the file `path` (created, with its folder) for
+    the block, its holder record {pid, host, since} written in it; or raise `refused(the holder's record)`.
+    Re-entrant within the process (POSIX locks never conflict within one), or, with reentrant=False,
+    refused there too. `name` is what the lock guards and `second` what it keeps out (a second writer), for
+    the warnings: where there are no locks, and on taking over a dead holder's record."""
+    path = Path(path).resolve()
     if path in _HELD:
+        if not reentrant:
+            raise refused(dict(_HELD[path]))
         yield dict(_HELD[path])
         return
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
         descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as error:
         raise SflError(f"cannot create the lock file {path}: {error.strerror}")
@@ -164,7 +234,7 @@ def writing(run_dir, log=lambda text: None):
         import fcntl
     except ImportError:
         os.close(descriptor)
-        log(f"warning: this system has no POSIX file locks; a second writer of {run_dir} would not be refused")
+        log(f"warning: this system has no POSIX file locks; {second} of {name} would not be refused")
         yield {}
         return
     locked = True
@@ -175,18 +245,16 @@ def writing(run_dir, log=lambda text: None):
                 break
             except OSError as error:
                 if error.errno not in (errno.EACCES, errno.EAGAIN):  # ENOLCK, EOPNOTSUPP, ENOSYS: no locks here
-                    log(f"warning: cannot lock {path} ({error.strerror}); a second writer of {run_dir} "
-                        f"would not be refused (see docs/runs.md)")
+                    log(f"warning: cannot lock {path} ({error.strerror}); {second} of {name} would not be refused "
+                        f"(see docs/runs.md)")
                     locked = False
                     break
                 if attempt == LOCK_TRIES - 1:
-                    raise RunLocked(f"{run_dir} is being trained by {describe_holder(_read_holder(descriptor))}; "
-                                    f"wait for it to end, or stop it (kill -TERM PID on that host: it checkpoints) "
-                                    f"and continue with `sfl train --resume {run_dir}`")
+                    raise refused(_read_holder(descriptor))
                 time.sleep(LOCK_PAUSE)
         previous = _read_holder(descriptor)
         if previous and locked:
-            log(f"taking over {run_dir} from {describe_holder(previous)}, which ended without releasing it")
+            log(f"taking over {name} from {describe_holder(previous)}, which ended without releasing it")
         record = {"pid": os.getpid(), "host": socket.gethostname(),
                   "since": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
         os.ftruncate(descriptor, 0)
@@ -294,14 +362,16 @@ def version_warning(run_dirs, labels: list[str] | None = None) -> str | None:
 
 def summarize(run_dir) -> dict:
     """What `sfl info RUN_DIR` prints: the run, its status, `versions` and `device` (those it was started
-    with), `sessions` (`sessions`), `version_warning` (`version_warning`, or None), its last update's
-    metrics and its files."""
+    with), `sessions` (`sessions`), `version_warning` (`version_warning`, or None), `trained_by` and
+    `training_warning` (`training_now`: None unless a process trains it now), its last update's metrics and
+    its files."""
     config = read_config(run_dir)
     status = read_json(Path(run_dir) / STATUS) if (Path(run_dir) / STATUS).exists() else {}
     summary = {"path": str(run_dir), "env": config["env"]["name"], "method": config["method"],
                "preset": config["preset"], "seeds": config["seeds"], "status": status,
                "versions": config.get("versions"), "device": config.get("device"), "sessions": sessions(config),
                "version_warning": version_warning([run_dir])}
+    summary["trained_by"], summary["training_warning"] = training_now(run_dir)
     metrics_path = Path(run_dir) / METRICS
     if metrics_path.exists():
         table = pq.read_table(metrics_path)

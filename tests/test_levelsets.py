@@ -1,8 +1,6 @@
 """The Parquet level-set store and deterministic generation."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import duckdb
 import jax
@@ -15,8 +13,8 @@ import pytest
 from sfl_cli import envs, generate, levelsets
 from sfl_cli.envs.minigrid import parse_named_levels
 from sfl_cli.errors import SflError
+from script_support import ROOT, default_compiler_environment, load_script
 
-ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ROOT / "levelsets" / "sources"
 
 
@@ -146,9 +144,9 @@ def test_wrong_list_length_is_reported(tmp_path, written):
 def test_generation_is_deterministic_and_prefix_stable(minigrid):
     env, params = minigrid
     collect = lambda **kw: np.concatenate([c.levels.wall_map for c in generate.sample_levels(env, params, **kw)])
-    a = collect(n=50, seed=3, solvable_only=True, chunk_size=16)
-    b = collect(n=50, seed=3, solvable_only=True, chunk_size=64)
-    c = collect(n=20, seed=3, solvable_only=True)
+    a = collect(n=50, seed=3, solvable_only=True, chunk_size=16)  # chunks of 16, 16, 16 and 2 (padded)
+    b = collect(n=50, seed=3, solvable_only=True, chunk_size=25)
+    c = collect(n=20, seed=3, solvable_only=True, chunk_size=16)  # a's program: 2 compiled in all, not 3
     d = collect(n=50, seed=4, solvable_only=True, chunk_size=16)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a[:20], c)
@@ -190,9 +188,7 @@ def test_a_checkout_reads_the_shipped_sets_from_levelsets():
 
 
 def test_hand_designed_sets_rebuild_from_their_sources_in_the_repository(tmp_path):
-    spec = importlib.util.spec_from_file_location("build_levelsets", ROOT / "scripts" / "build_levelsets.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
+    build = load_script("scripts/build_levelsets.py", "build_levelsets")
     build.build_minigrid_holdout(SOURCES / "minigrid_holdout.txt", tmp_path / "minigrid_holdout.parquet")
     build.build_jaxnav_test_maps(SOURCES / "jaxnav_test_maps.json", tmp_path / "jaxnav_test_maps.parquet")
     for name in ("minigrid_holdout.parquet", "jaxnav_test_maps.parquet"):
@@ -203,12 +199,32 @@ def test_hand_designed_sets_rebuild_from_their_sources_in_the_repository(tmp_pat
         assert rebuilt_meta == shipped_meta, name
 
 
+# Run by a child process under XLA's default optimisation level, as the shipped sets were made: JaxNav's
+# float positions differ in their last bit at the suite's level 0 (tests/conftest.py).
+REGENERATE = """
+import json, sys, jax, numpy as np
+from sfl_cli import envs, generate, levelsets
+file, name, overrides = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+shipped = levelsets.read(levelsets.shipped_path(file), expected_env=name)
+env = envs.make(name, **overrides)
+(chunk,) = generate.sample_levels(env, env.default_params, 256, seed=0, solvable_only=True)
+prefix = jax.tree.map(lambda x: x[:256], shipped.levels)  # the prefix property
+for x, y in zip(jax.tree.leaves(chunk.levels), jax.tree.leaves(prefix), strict=True):
+    x, y = np.asarray(x), np.asarray(y)
+    assert x.dtype == y.dtype and x.shape == y.shape
+    np.testing.assert_array_equal(x, y)
+"""
+
+
 @pytest.mark.parametrize("file, name, overrides", [
     ("jaxnav-10k.parquet", "jaxnav", {}), ("jaxnav-multi-10k.parquet", "jaxnav-multi", {}),
     ("jaxnav-fill0.3-10k.parquet", "jaxnav", {"fill": 0.3}), ("minigrid-25walls-10k.parquet", "minigrid", {"n_walls": 25})])
 def test_shipped_sampled_sets_regenerate(file, name, overrides):
     """Each is `sfl sample-levels --env NAME -n 10000 --seed 0 --solvable-only [--set K=V]`: its params, its
     generator settings and its first 256 levels (the prefix property) are those of the command."""
+    import subprocess
+    import sys
+
     shipped = levelsets.read(levelsets.shipped_path(file), expected_env=name)
     assert len(shipped) == 10_000 and shipped.column("solvable").all()
     env = envs.make(name, **overrides)
@@ -216,8 +232,9 @@ def test_shipped_sampled_sets_regenerate(file, name, overrides):
     generator = {key: value for key, value in shipped.metadata["generator"].items() if key != "unsolvable_fraction"}
     assert generator == {"kind": "sample", "seed": 0, "n": 10_000, "solvable_only": True,
                          "max_attempts": generate.MAX_ATTEMPTS, "unsolvable_draws": generate.UNSOLVABLE_DRAWS}
-    (chunk,) = generate.sample_levels(env, env.default_params, 256, seed=0, solvable_only=True)
-    assert_same_levels(chunk.levels, jax.tree.map(lambda x: x[:256], shipped.levels))  # the prefix property
+    done = subprocess.run([sys.executable, "-c", REGENERATE, file, name, json.dumps(overrides)], capture_output=True,
+                          text=True, env=default_compiler_environment())
+    assert done.returncode == 0, done.stderr[-3000:]
 
 
 def test_unsolvable_fraction_is_of_the_training_sampler(tmp_path):

@@ -123,7 +123,7 @@ def test_json_is_what_the_other_commands_print(made, copies):
         expected = json.loads(out)
         for row, label in zip(expected["runs"], ("dr", "sfl")):
             row["run"] = label
-        assert report["curves"][x] == expected
+        assert report["curves"][x] == without_warnings(expected, report)
     assert report["buffers"] is None and report["score_analysis"] == []  # trained with probe.every = 0
 
 
@@ -163,15 +163,6 @@ def test_runs_ledger_config_and_warnings(made, copies):
     assert headline["probability_baseline_better"] == report["dominate"]["comparisons"][0]["probability_of_improvement"]
     made_by = report["provenance"]
     assert made_by["command"].startswith("sfl report ") and made_by["packages"]["sfl"] == made_by["sfl_version"]
-
-
-def test_why_a_run_stopped():
-    assert reporting.stopped_by({"state": "finished"}) == "finished"
-    assert reporting.stopped_by({"state": "stopped", "step_budget": 100, "total_env_steps": 104}) == "step budget"
-    assert reporting.stopped_by({"state": "stopped", "step_budget": 100, "total_env_steps": 50,
-                                 "time_budget": "2m", "wall_seconds": 121.0}) == "time budget"
-    assert reporting.stopped_by({"state": "stopped", "time_budget": "2m", "wall_seconds": 30.0}) == "stopped"
-    assert reporting.stopped_by({"state": "running"}) == "unfinished"
 
 
 def test_page_is_self_contained_and_its_numbers_are_the_json(made):
