@@ -150,7 +150,8 @@ def test_cvar_dominate_eval_end_to_end(run_cli, tiny_minigrid_runs, level_file, 
     alphas = ["0.01", "0.1", "1", "2", "5", "10", "20", "50", "100"]  # Minigrid's default list
     for row, seeds in zip(report["runs"], ([0, 1], [0])):
         assert set(row) == {"run", "env", "method", "seeds", "mean_success", "cvar", *inputs.STATUS_KEYS,
-                            *inputs.READ_KEYS}
+                            inputs.STOPPED_BY, *inputs.READ_KEYS}
+        assert row["stopped_by"] == "finished"
         assert row["seeds"] == seeds and row["state"] == "finished" and row["updates_done"] == row["updates_total"] == 4
         assert row["params_from"] == "params" and row["params_update"] == 4 and row["trained_by"] is None
         assert list(row["cvar"]) == alphas and row["env"] == "minigrid"
@@ -379,7 +380,9 @@ def test_evaluations_report_what_each_run_did(run_cli, tiny_minigrid_runs, level
         {"updates_done": 31, "updates_total": 200, "state": "stopped", "total_env_steps": 1000, "wall_seconds": 12.5},
         {"updates_done": 200, "updates_total": 200, "state": "finished", "total_env_steps": 1200, "wall_seconds": 30.0}]
     warnings = [line for line in err.splitlines() if line.startswith("warning")]
-    assert len(warnings) == 3, err
+    trained_elsewhere = [line for line in warnings if "trained at" in line]  # the cpu preset's 25 walls, not the file's
+    warnings = [line for line in warnings if line not in trained_elsewhere]
+    assert len(warnings) == 3 and len(trained_elsewhere) == 2, err
     # the warning names the update of the parameters evaluated (the fixture's last checkpoint, update 4), not
     # the faked status.json's 31
     assert "dr is stopped at 4 of 200 updates" in warnings[0] and "differ by more than 10%" in warnings[1]
@@ -391,11 +394,25 @@ def test_evaluations_report_what_each_run_did(run_cli, tiny_minigrid_runs, level
     _write_status(stopped, updates_done=4, updates_total=4, state="finished", total_env_steps=1100, wall_seconds=1.0)
     _write_status(finished, updates_done=4, updates_total=4, state="finished")  # written before the compute ledger
     code, out, err = run_cli("dominate", stopped, finished, "--levels", level_file, "--json")
-    assert code == 0 and "warning" not in err, err  # one run's steps are unknown: nothing to compare
+    assert code == 0 and "warning" not in err.replace("warning: dr trained at", "").replace(
+        "warning: sfl trained at", ""), err  # one run's steps are unknown: nothing to compare
     rows = json.loads(out)["runs"]
     assert rows[1]["total_env_steps"] is None and rows[1]["wall_seconds"] is None and rows[0]["total_env_steps"] == 1100
     code, out, err = run_cli("eval", stopped, finished)
     assert code == 0 and "warning" not in err and "4 / 4" in out and "—" in out
+    # stopped by their budgets, as planned: no "before the end" warning; the same time budget reached within 10 %
+    # of the same wall time: matched by time, whatever their env steps; a step budget: matched by steps
+    _write_status(stopped, updates_done=4, updates_total=200, state="stopped", total_env_steps=1000,
+                  wall_seconds=12.5, time_budget="12s", step_budget=None)
+    _write_status(finished, updates_done=4, updates_total=200, state="stopped", total_env_steps=3000,
+                  wall_seconds=12.9, time_budget="12s", step_budget=None)
+    code, out, err = run_cli("dominate", stopped, finished, "--levels", level_file, "--json")
+    assert code == 0 and all("trained at" in line for line in err.splitlines() if "warning" in line), err
+    assert [row["stopped_by"] for row in json.loads(out)["runs"]] == ["time budget", "time budget"]
+    _write_status(finished, updates_done=4, updates_total=200, state="stopped", total_env_steps=3000,
+                  wall_seconds=12.9, time_budget=None, step_budget=3000)
+    code, out, err = run_cli("dominate", stopped, finished, "--levels", level_file, "--json")
+    assert code == 0 and "differ by more than 10%" in err and "before the end" not in err, err  # by steps, by time
     (finished / "status.json").unlink()
     code, out, err = run_cli("eval", finished, "--json")
     assert code == 0 and "has no status.json" in err and json.loads(out)["runs"][0]["state"] is None

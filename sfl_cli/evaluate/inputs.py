@@ -16,11 +16,13 @@ from sfl_cli.evaluate import results as results_cache
 
 SEED_SUFFIX = ":seed="
 STATUS_KEYS = ("updates_done", "updates_total", "state", "total_env_steps", "wall_seconds")
+STOPPED_BY = "stopped_by"  # beside them: why its training ended (`runs.stopped_by`: finished, step budget, ...)
 # Beside them, in each run's report row: `params_update` (the update its parameters are from: the last
 # complete checkpoint's, unless finished), `params_from` ("params" or "checkpoint") and `trained_by` (the
 # process training it right now: {pid, host, since}; None when none is).
 READ_KEYS = ("params_update", "params_from", "trained_by")
-STEPS_TOLERANCE = 0.10  # runs whose total_env_steps differ by more are not compute-matched
+STEPS_TOLERANCE = 0.10  # runs whose total_env_steps differ by more are not compute-matched (nor by time, wall_seconds)
+BUDGETS = ("step budget", "time budget")  # `runs.stopped_by`'s budgets: a run stopped by one ended as planned
 
 
 @dataclasses.dataclass
@@ -118,11 +120,12 @@ def run_status(run_dir, trained: train.TrainedRun | None = None) -> dict:
     status = run_files.read_json(path) if path.exists() else {}
     read = {} if trained is None else {"params_update": trained.update, "params_from": trained.source,
                                        "trained_by": run_files.holder(run_dir)}
-    return {**{key: status.get(key) for key in STATUS_KEYS}, **read}
+    return {**{key: status.get(key) for key in STATUS_KEYS}, STOPPED_BY: run_files.stopped_by(status), **read}
 
 
 def status_warnings(runs: list[EvalRun]) -> list[str]:
-    """One line per run that is not finished, and one if the runs' total_env_steps differ by more than 10 %."""
+    """One line per run that is not finished (nor stopped by its budget), and one if the runs' total_env_steps
+    differ by more than 10 % (unless every run was stopped by a time budget within 10 % of the same wall time)."""
     lines = []
     for run in runs:
         status = run.status
@@ -134,7 +137,7 @@ def status_warnings(runs: list[EvalRun]) -> list[str]:
                          f"{status['updates_total']}")
         elif status["state"] is None:
             lines.append(f"warning: {run.label} has no status.json; cannot tell whether it finished training")
-        elif status["state"] != "finished":
+        elif status["state"] != "finished" and status.get("stopped_by") not in BUDGETS:  # a budget: a chosen end
             at = status["updates_done"] if status.get("params_update") is None else status["params_update"]
             if status["state"] == "running" and "trained_by" in status:  # read, and no process holds its lock
                 lines.append(f"warning: {run.label} ended while training (killed?): evaluating its last complete "
@@ -143,7 +146,11 @@ def status_warnings(runs: list[EvalRun]) -> list[str]:
                 lines.append(f"warning: {run.label} is {status['state']} at {at} of "
                              f"{status['updates_total']} updates: it is compared before the end of its training")
     steps = {run.label: run.status["total_env_steps"] for run in runs if run.status["total_env_steps"] is not None}
-    if len(set(steps.values())) > 1 and max(steps.values()) > (1 + STEPS_TOLERANCE) * min(steps.values()):
+    walls = [run.status["wall_seconds"] for run in runs if run.status.get("stopped_by") == "time budget"]
+    time_matched = len(walls) == len(runs) > 1 and max(walls) <= (1 + STEPS_TOLERANCE) * min(walls)
+    if time_matched:  # every run was stopped by a time budget, the same one: the comparison is matched by time
+        pass
+    elif len(set(steps.values())) > 1 and max(steps.values()) > (1 + STEPS_TOLERANCE) * min(steps.values()):
         listed = ", ".join(f"{label} {value:,}" for label, value in steps.items())
         lines.append(f"warning: the runs' total_env_steps differ by more than {STEPS_TOLERANCE:.0%} ({listed}): "
                      f"the comparison is not compute-matched")
