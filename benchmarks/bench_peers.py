@@ -73,12 +73,17 @@ PEERS = {
     # JaxNav: JaxMARL's JaxNav takes minutes per refresh period at 32 x 128 on this CPU, so its batch is smaller
     "jaxnav-sfl": dict(_sfl("jaxnav", "jaxnav_sfl.py", 16, 64, 32, 16, 100, 8, 2, ["env.num_agents=1"]),
                        label="paper jaxnav_sfl.py"),
-    "minigrid-sfl": dict(_sfl("minigrid", "minigrid_sfl.py", 32, 256, 64, 32, 256, 16, 4, []),
+    # Minigrid: the peer's train_and_eval_step renders its top 20 levels, so its buffer holds at least 20
+    "minigrid-sfl": dict(_sfl("minigrid", "minigrid_sfl.py", 32, 256, 64, 32, 256, 32, 4, []),
                          label="paper minigrid_sfl.py"),
     "jaxued-plr": dict(_jaxued("maze_plr.py", "plr", PLR_ARGS, PLR_SET), label="JaxUED maze_plr.py (PLR)"),
     "jaxued-accel": dict(_jaxued("maze_plr.py", "accel", [*PLR_ARGS, "--use_accel", "--num_edits", "20"],
                                  {**PLR_SET, "accel.num_edits": 20}), label="JaxUED maze_plr.py (ACCEL)"),
     "jaxued-dr": dict(_jaxued("maze_dr.py", "dr", [], {}), label="JaxUED maze_dr.py (DR)"),
+    # diagnostic (not in `all`): the peer's updates 10 to a call, in a scan as its train_and_eval_step runs them
+    # (ours: 10 calls of Trainer.update, as `sfl train` runs them)
+    "jaxued-dr-scan10": dict(_jaxued("maze_dr.py", "dr", [], {}), refresh_every=10,
+                             label="JaxUED maze_dr.py (DR), scan of 10"),
     "xland-dr": dict(
         kind="xland", script="xland-minigrid/training/train_meta_task.py", cwd="xland-minigrid", method="dr",
         env="xland", refresh_every=1,
@@ -93,6 +98,8 @@ PEERS = {
                f"{XLAND['minibatches']} minibatches, GRU 1024, R4-13x13",
         label="xland-minigrid train_meta_task.py"),
 }
+
+DIAGNOSTIC = ("jaxued-dr-scan10",)
 
 
 def steps_per_call(peer: dict) -> int:
@@ -126,16 +133,9 @@ def our_side(name: str):
             jax.block_until_ready(metrics)
         return states
 
-    states = call(states)
-    import jaxlib
-    print(json.dumps({"ready": True, "setup_seconds": time.perf_counter() - start, "jax": jax.__version__,
-                      "jaxlib": jaxlib.__version__}), flush=True)
-    for line in sys.stdin:
-        if line.strip() != "go":
-            break
-        tick = time.perf_counter()
-        states = call(states)
-        print(json.dumps({"seconds": time.perf_counter() - tick}), flush=True)
+    sys.path.insert(0, str(HERE / "peers"))
+    from peer_side import serve
+    serve(call, states, start)
 
 
 def write_rulesets(path: Path, count: int = 4096, seed: int = 0):
@@ -201,18 +201,22 @@ def measure(name: str, peers_dir: Path, python: str, calls: int, workdir: Path, 
             write_rulesets(Path(spec["rulesets"]))
     log = open(workdir / f"{name}.log", "w")
     print(f"[{name}] compiling both sides (logs: {log.name})", file=sys.stderr, flush=True)
-    ours = Side([sys.executable, str(Path(__file__).resolve()), "--side", "ours", "--peer", name], ROOT, log, side_env(cache))
-    theirs = Side([python, str(HERE / "peers" / "peer_side.py"), json.dumps(spec)], ROOT, log, side_env(cache))
+    sides = []
     times = {"ours": [], "peer": []}
     try:
+        ours = Side([sys.executable, str(Path(__file__).resolve()), "--side", "ours", "--peer", name], ROOT, log,
+                    side_env(cache))
+        sides.append(ours)
+        theirs = Side([python, str(HERE / "peers" / "peer_side.py"), json.dumps(spec)], ROOT, log, side_env(cache))
+        sides.append(theirs)
         for index in range(calls):
             times["ours"].append(ours.call())
             times["peer"].append(theirs.call())
             print(f"[{name}] call {index + 1}/{calls}: ours {times['ours'][-1]:.2f} s, peer "
                   f"{times['peer'][-1]:.2f} s", file=sys.stderr, flush=True)
     finally:
-        ours.close()
-        theirs.close()
+        for side in sides:
+            side.close()
         log.close()
     return row(name, times, ours.info, theirs.info)
 
@@ -225,7 +229,8 @@ def row(name: str, times: dict, ours_info: dict, peer_info: dict) -> dict:
     rates = {side: steps / median for side, median in medians.items()}
     return {"peer": name, "label": peer["label"], "config": peer["config"], "steps_per_call": steps,
             "calls": len(times["ours"]), "seconds": times, "median_seconds": medians, "steps_per_second": rates,
-            "ratio": rates["ours"] / rates["peer"], "ours_jax": ours_info.get("jax"), "peer_jax": peer_info.get("jax")}
+            "ratio": rates["ours"] / rates["peer"], "ours_jax": ours_info.get("jax"), "peer_jax": peer_info.get("jax"),
+            "setup_seconds": {"ours": ours_info.get("setup_seconds"), "peer": peer_info.get("setup_seconds")}}
 
 
 def table(rows: list[dict]) -> str:
@@ -239,7 +244,8 @@ def table(rows: list[dict]) -> str:
 
 def parse(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--peer", default="all", help=f"one of {', '.join(PEERS)}, a comma list, or all")
+    parser.add_argument("--peer", default="all", help=f"one of {', '.join(PEERS)}, a comma list, or all (all but "
+                        f"the diagnostic {', '.join(DIAGNOSTIC)})")
     parser.add_argument("--peers-dir", type=Path, default=Path("/work/peers"),
                         help="where benchmarks/peers/setup.sh put the checkouts and .venv")
     parser.add_argument("--python", help="the peers' interpreter (default PEERS_DIR/.venv/bin/python)")
@@ -250,7 +256,7 @@ def parse(argv=None):
     parser.add_argument("--keep-logs", type=Path, help="copy each peer's log (both sides' stderr) into this folder")
     parser.add_argument("--side", choices=["ours"], help=argparse.SUPPRESS)  # internal: one side's process
     args = parser.parse_args(argv)
-    names = list(PEERS) if args.peer == "all" else args.peer.split(",")
+    names = [n for n in PEERS if n not in DIAGNOSTIC] if args.peer == "all" else args.peer.split(",")
     unknown = [n for n in names if n not in PEERS]
     if unknown:
         parser.error(f"unknown peer {unknown[0]!r}; choose from {', '.join(PEERS)} or all")

@@ -18,7 +18,8 @@ def bench():
 
 
 def test_parse_peers(bench):
-    assert bench.parse([]).names == list(bench.PEERS)
+    assert bench.parse([]).names == [name for name in bench.PEERS if name not in bench.DIAGNOSTIC]
+    assert bench.parse(["--peer", "jaxued-dr-scan10"]).names == ["jaxued-dr-scan10"]
     assert bench.parse(["--peer", "jaxued-dr,xland-dr"]).names == ["jaxued-dr", "xland-dr"]
     with pytest.raises(SystemExit):
         bench.parse(["--peer", "jaxued-drr"])

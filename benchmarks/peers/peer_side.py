@@ -11,7 +11,8 @@ no-op stand-in, until it first calls its compiled training function (`train_and_
 the pmapped `train`): there the call is stopped and the arguments it was given are kept. The unit timed is
 then the peer's own code:
 - jaxued (maze_dr.py, maze_plr.py): one `train_step` (the function its `train_and_eval_step` scans), jitted on
-  its own: one update; the evaluation its `train_and_eval_step` runs after the scan is left out.
+  its own: one update (or spec["refresh_every"] of them in a scan, as its `train_and_eval_step` runs them); the
+  evaluation its `train_and_eval_step` runs after the scan is left out.
 - sfl (the paper's jaxnav_sfl.py, minigrid_sfl.py): one refresh period, as its `train_and_eval_step` runs it
   without the evaluation: `get_learnability_set` (the scoring rollouts) then K `train_step`s in a scan (its
   test-set runners, `sfl.runners.EvalSingletonsRunner.run` and `EvalSampledRunner.run`, return nothing).
@@ -133,7 +134,9 @@ def build(spec: dict, found: dict):
     if kind == "jaxued":
         train_step = found["scanned"]["train_step"]
         carry = found["args"][0]
-        unit = jax.jit(lambda c: train_step(c, None)).lower(carry).compile()
+        n = spec["refresh_every"]  # updates per call: 1, or n in a scan as its train_and_eval_step scans them
+        one = (lambda c: train_step(c, None)) if n == 1 else (lambda c: jax.lax.scan(train_step, c, None, n))
+        unit = jax.jit(one).lower(carry).compile()
         return unit, carry, lambda c: unit(c)[0]
     if kind == "sfl":
         train_step = found["scanned"]["train_step"]
@@ -172,14 +175,21 @@ def main():
     import os
     os.chdir(spec["cwd"])
     import jax
-    import jaxlib
 
     if not hasattr(jax, "tree_map"):  # removed in JAX 0.6; the paper's code calls it (jax.tree.map is the same)
         jax.tree_map = jax.tree.map
     start = time.perf_counter()
     found = capture(spec)
     _, state, step = build(spec, found)
-    state = jax.block_until_ready(step(state))  # one untimed call after compiling
+    serve(step, state, start)
+
+
+def serve(step, state, start: float):
+    """The protocol (module docstring) around `step` (state -> state), after one untimed call; both sides use it."""
+    import jax
+    import jaxlib
+
+    state = jax.block_until_ready(step(state))
     print(json.dumps({"ready": True, "setup_seconds": time.perf_counter() - start, "jax": jax.__version__,
                       "jaxlib": jaxlib.__version__}), flush=True)
     for line in sys.stdin:
