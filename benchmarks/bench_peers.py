@@ -85,6 +85,10 @@ PEERS = {
     "jaxued-dr-scan10": dict(_jaxued("maze_dr.py", "dr", [], {}), refresh_every=10,
                              label="JaxUED maze_dr.py (DR), scan of 10"),
     "xland-dr": dict(
+        # its training/utils.py does not import on Python 3.11 (RolloutStats, a flax struct, has jax-array
+        # defaults, which 3.11's dataclasses refuse as mutable), so it runs on Python 3.10 with the JAX its
+        # checkout's uv.lock resolves there: `setup.sh PEERS_DIR --jax 0.6.2 --python python3.10`
+        venv=".venv-jax-0.6.2",
         kind="xland", script="xland-minigrid/training/train_meta_task.py", cwd="xland-minigrid", method="dr",
         env="xland", refresh_every=1,
         argv=["--env_id", "XLand-MiniGrid-R4-13x13", "--benchmark_id", "high-3m", "--num_envs", str(XLAND["num_envs"]),
@@ -191,8 +195,12 @@ def side_env(cache: Path | None) -> dict:
     return env
 
 
-def measure(name: str, peers_dir: Path, python: str, calls: int, workdir: Path, cache: Path | None) -> dict:
+def measure(name: str, peers_dir: Path, python: str | None, calls: int, workdir: Path, cache: Path | None) -> dict:
     peer = PEERS[name]
+    python = python or str(peers_dir / peer.get("venv", ".venv") / "bin" / "python")
+    if not Path(python).exists():
+        raise RuntimeError(f"{python} not found: run benchmarks/peers/setup.sh {peers_dir}"
+                           + (f" --jax {peer['venv'].split('-')[-1]} (see PEERS)" if "venv" in peer else ""))
     spec = {"script": str(peers_dir / peer["script"]), "argv": peer["argv"], "cwd": str(peers_dir / peer["cwd"]),
             "kind": peer["kind"], "refresh_every": peer["refresh_every"]}
     if peer["kind"] == "xland":
@@ -248,7 +256,8 @@ def parse(argv=None):
                         f"the diagnostic {', '.join(DIAGNOSTIC)})")
     parser.add_argument("--peers-dir", type=Path, default=Path("/work/peers"),
                         help="where benchmarks/peers/setup.sh put the checkouts and .venv")
-    parser.add_argument("--python", help="the peers' interpreter (default PEERS_DIR/.venv/bin/python)")
+    parser.add_argument("--python", help="the peers' interpreter (default PEERS_DIR/.venv/bin/python, for "
+                        "xland-dr PEERS_DIR/.venv-jax-0.6.2/bin/python)")
     parser.add_argument("--calls", type=int, default=5, help="timed calls per side (median over them)")
     parser.add_argument("--json", type=Path, help="also write the rows (every call's seconds) here")
     parser.add_argument("--cache-dir", type=Path, help="JAX's persistent compilation cache for both sides "
@@ -270,19 +279,22 @@ def main(argv=None):
     args = parse(argv)
     if args.side == "ours":
         return our_side(args.names[0])
-    python = args.python or str(args.peers_dir / ".venv" / "bin" / "python")
-    if not Path(python).exists():
-        sys.exit(f"error: {python} not found: run benchmarks/peers/setup.sh {args.peers_dir} first")
+    python = args.python
     cache = None if str(args.cache_dir) == "none" else (args.cache_dir or args.peers_dir / ".jax-cache")
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-peers-") as tmp:
         for name in args.names:
             try:
                 rows.append(measure(name, args.peers_dir, python, args.calls, Path(tmp), cache))
+                print(table(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
+                if args.json:  # after every peer, so that a run cut short keeps what it measured
+                    from sfl_cli import atomic
+                    atomic.write_bytes(args.json, json.dumps(rows, indent=1).encode())
             except RuntimeError as error:
-                log = (Path(tmp) / f"{name}.log").read_text()[-3000:]
+                log_path = Path(tmp) / f"{name}.log"
+                log = log_path.read_text()[-3000:] if log_path.exists() else ""
                 print(f"[{name}] failed: {error}\n{log}", file=sys.stderr)
-            if args.keep_logs:
+            if args.keep_logs and (Path(tmp) / f"{name}.log").exists():
                 import shutil
                 args.keep_logs.mkdir(parents=True, exist_ok=True)
                 shutil.copy(Path(tmp) / f"{name}.log", args.keep_logs / f"{name}.log")
@@ -290,9 +302,6 @@ def main(argv=None):
     if rows:
         print(f"jax: ours {rows[0]['ours_jax']}, peers {rows[0]['peer_jax']}; median of {args.calls} calls per side",
               file=sys.stderr)
-    if args.json:
-        from sfl_cli import atomic
-        atomic.write_bytes(args.json, json.dumps(rows, indent=1).encode())
 
 
 if __name__ == "__main__":
