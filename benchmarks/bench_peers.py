@@ -242,11 +242,12 @@ def row(name: str, times: dict, ours_info: dict, peer_info: dict) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = [f"{'peer':<34} {'ours s':>8} {'peer s':>8} {'ours steps/s':>13} {'peer steps/s':>13} {'ratio':>7}  config"]
+    lines = [f"{'peer':<34} {'peer jax':>8} {'ours s':>8} {'peer s':>8} {'ours steps/s':>13} {'peer steps/s':>13} "
+             f"{'ratio':>7}  config"]
     for r in rows:
-        lines.append(f"{r['label']:<34} {r['median_seconds']['ours']:>8.3f} {r['median_seconds']['peer']:>8.3f} "
-                     f"{r['steps_per_second']['ours']:>13,.0f} {r['steps_per_second']['peer']:>13,.0f} "
-                     f"{r['ratio']:>6.2f}x  {r['config']}")
+        lines.append(f"{r['label']:<34} {r['peer_jax'] or '?':>8} {r['median_seconds']['ours']:>8.3f} "
+                     f"{r['median_seconds']['peer']:>8.3f} {r['steps_per_second']['ours']:>13,.0f} "
+                     f"{r['steps_per_second']['peer']:>13,.0f} {r['ratio']:>6.2f}x  {r['config']}")
     return "\n".join(lines)
 
 
@@ -300,8 +301,7 @@ def main(argv=None):
                 shutil.copy(Path(tmp) / f"{name}.log", args.keep_logs / f"{name}.log")
     print(table(rows))
     if rows:
-        print(f"jax: ours {rows[0]['ours_jax']}, peers {rows[0]['peer_jax']}; median of {args.calls} calls per side",
-              file=sys.stderr)
+        print(f"ours on jax {rows[0]['ours_jax']}; median of {args.calls} calls per side", file=sys.stderr)
 
 
 if __name__ == "__main__":
