@@ -3,6 +3,7 @@ identically for a CPU, timed in the same run: the paper's own SFL trainers (JaxN
 examples (DR, PLR, ACCEL on Minigrid) and xland-minigrid's meta-RL baseline.
 
     benchmarks/peers/setup.sh PEERS_DIR          # once: the checkouts and their own environment, PEERS_DIR/.venv
+    # and xland-minigrid's (Python 3.10, PEERS_DIR/.venv-jax-0.6.2): the command in setup.sh's header
     python benchmarks/bench_peers.py --peers-dir PEERS_DIR [--peer NAME|all] [--calls 5] [--json out.json]
 
 Each side runs in its own process and environment: ours in this one (`python benchmarks/bench_peers.py --side
