@@ -1,5 +1,6 @@
 """Multi-host training with `jax.distributed`: every host runs the same `sfl train` command, the seeds (or
-each seed's env batch) spread over all hosts' devices, and host 0 alone writes the run directory."""
+each seed's env batch) spread over all hosts' devices, and host 0 alone writes the run directory. How a
+run's seeds and env batches are laid out over the visible devices (one host or several) is here too."""
 
 from __future__ import annotations
 
@@ -63,3 +64,41 @@ def any_host(flag: bool) -> bool:
     from jax.experimental import multihost_utils
 
     return bool(np.any(multihost_utils.process_allgather(np.asarray([flag]))))
+
+
+# --- the layout of a run over the visible devices ---------------------------------------------------------
+def _mesh(axis: str):
+    return jax.sharding.Mesh(np.array(jax.devices()), (axis,))
+
+
+def shard_seeds(states):
+    """Spread the seed axis over every visible device (jit then runs each device's seeds there), when
+    the seeds divide evenly; otherwise leave the states where they are (see `env_batch_sharding`)."""
+    devices = jax.devices()
+    seeds = jax.tree.leaves(states)[0].shape[0]
+    if len(devices) == 1 or seeds % len(devices):
+        return states
+    return jax.device_put(states, jax.sharding.NamedSharding(_mesh("seeds"), jax.sharding.PartitionSpec("seeds")))
+
+
+def env_batch_sharding(config: dict):
+    """When the seeds do not divide over the visible devices (one seed on two GPUs, say), each seed's
+    environment batch is split across them instead: the levels of every update carry this sharding
+    constraint and XLA partitions the rollout and the PPO step along the env axis (gradients all-reduced).
+    None when there is one device, the seeds divide, or the batch does not."""
+    devices = len(jax.devices())
+    if devices == 1 or config["seeds"] % devices == 0 or config["ppo"]["num_envs"] % devices:
+        return None
+    return jax.sharding.NamedSharding(_mesh("envs"), jax.sharding.PartitionSpec("envs"))
+
+
+def sharding_mode(config: dict) -> str:
+    """What spreads over the devices: "seeds", "envs" (see above) or "none"."""
+    devices = len(jax.devices())
+    if devices > 1 and config["seeds"] % devices == 0:
+        return "seeds"
+    return "none" if env_batch_sharding(config) is None else "envs"
+
+
+def constrain(levels, sharding):
+    return levels if sharding is None else jax.lax.with_sharding_constraint(levels, sharding)

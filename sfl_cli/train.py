@@ -39,43 +39,6 @@ class SeedState:
     key: jax.Array
 
 
-def _mesh(axis: str):
-    return jax.sharding.Mesh(np.array(jax.devices()), (axis,))
-
-
-def shard_seeds(states):
-    """Spread the seed axis over every visible device (jit then runs each device's seeds there), when
-    the seeds divide evenly; otherwise leave the states where they are (see `env_batch_sharding`)."""
-    devices = jax.devices()
-    seeds = jax.tree.leaves(states)[0].shape[0]
-    if len(devices) == 1 or seeds % len(devices):
-        return states
-    return jax.device_put(states, jax.sharding.NamedSharding(_mesh("seeds"), jax.sharding.PartitionSpec("seeds")))
-
-
-def env_batch_sharding(config: dict):
-    """When the seeds do not divide over the visible devices (one seed on two GPUs, say), each seed's
-    environment batch is split across them instead: the levels of every update carry this sharding
-    constraint and XLA partitions the rollout and the PPO step along the env axis (gradients all-reduced).
-    None when there is one device, the seeds divide, or the batch does not."""
-    devices = len(jax.devices())
-    if devices == 1 or config["seeds"] % devices == 0 or config["ppo"]["num_envs"] % devices:
-        return None
-    return jax.sharding.NamedSharding(_mesh("envs"), jax.sharding.PartitionSpec("envs"))
-
-
-def sharding_mode(config: dict) -> str:
-    """What spreads over the devices: "seeds", "envs" (see above) or "none"."""
-    devices = len(jax.devices())
-    if devices > 1 and config["seeds"] % devices == 0:
-        return "seeds"
-    return "none" if env_batch_sharding(config) is None else "envs"
-
-
-def constrain(levels, sharding):
-    return levels if sharding is None else jax.lax.with_sharding_constraint(levels, sharding)
-
-
 def _may_withhold(curriculum) -> bool:
     """Whether `curriculum.takes_gradient` is a traced choice (the robust methods) rather than always True."""
     static = []
@@ -116,7 +79,7 @@ class Trainer:
         self.config = config
         self.env = envs.make(config["env"]["name"], **config["env"]["params"])
         self.env_params = self.env.default_params
-        self.env_sharding = env_batch_sharding(config)
+        self.env_sharding = distributed.env_batch_sharding(config)
         self.num_agents = self.env.num_agents
         self.module = self.env.network(**config["network"])  # the env's actor-critic, of these sizes
         self.policy = policy.make_policy(self.env, self.module, self.num_agents)
@@ -183,7 +146,7 @@ class Trainer:
         num_envs, agents = self.config["ppo"]["num_envs"], self.num_agents
         key, key_levels, key_begin, key_collect, key_value, key_ppo = jax.random.split(state.key, 6)
         levels, curriculum_state = self.curriculum.levels_for_update(state.curriculum, key_levels, num_envs)
-        levels = constrain(levels, self.env_sharding)
+        levels = distributed.constrain(levels, self.env_sharding)
         start = rollout.begin(self.env, self.env_params, key_begin, levels, self.initial_hidden, agents)
         gradient = jnp.asarray(self.curriculum.takes_gradient(curriculum_state), bool)
         return {"key": key, "keys": (key_collect, key_value), "key_ppo": key_ppo, "levels": levels,
@@ -327,7 +290,7 @@ class Trainer:
 
             def one(args):
                 chunk, chunk_key = args
-                chunk = constrain(chunk, self.env_sharding if batch % len(jax.devices()) == 0 else None)
+                chunk = distributed.constrain(chunk, self.env_sharding if batch % len(jax.devices()) == 0 else None)
                 if regret:
                     return self.rollout_stats(params, chunk_key, chunk, settings["rollout_steps"],
                                               settings["max_episodes"])
@@ -405,7 +368,7 @@ def trainer_for(config: dict) -> Trainer:
     import json
 
     compiled = {k: v for k, v in config.items() if k not in ("seed", "seeds", "run", "history", "trackers")}
-    compiled["shard_envs"] = env_batch_sharding(config) is not None
+    compiled["shard_envs"] = distributed.env_batch_sharding(config) is not None
     compiled["eval"] = {k: v for k, v in config["eval"].items() if k != "every"}
     compiled["probe"] = {k: v for k, v in config.get("probe", {}).items() if k != "every"}
     compiled["schedule"] = schedule_plans(config)
@@ -455,7 +418,7 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
     update, rows, saved_ledger = 0, [], None
     if resume:
         states, update, saved_ledger = runs.load_checkpoint(run_dir, jax.device_get(states))
-    states = shard_seeds(states)
+    states = distributed.shard_seeds(states)
     if resume:
         rows = [row for row in runs.read_metrics(run_dir) if row["update"] < update]
         log(f"resuming {run_dir} at update {update}")
@@ -468,7 +431,7 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
     eval_every, checkpoint_every = config["eval"]["every"], config["run"]["checkpoint_every"]
     probe_every = config.get("probe", {}).get("every") or 0
     status = {"updates_done": update, "updates_total": total, "state": "running",
-              "devices": [str(device) for device in jax.devices()], "sharding": sharding_mode(config)}
+              "devices": [str(device) for device in jax.devices()], "sharding": distributed.sharding_mode(config)}
     tracking = trackers.open_runs(config.get("trackers") if distributed.is_writer() else None, config, run_dir, seeds)
 
     def save(state_name: str):

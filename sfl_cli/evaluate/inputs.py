@@ -148,9 +148,8 @@ def status_warnings(runs: list[EvalRun]) -> list[str]:
     steps = {run.label: run.status["total_env_steps"] for run in runs if run.status["total_env_steps"] is not None}
     walls = [run.status["wall_seconds"] for run in runs if run.status.get("stopped_by") == "time budget"]
     time_matched = len(walls) == len(runs) > 1 and max(walls) <= (1 + STEPS_TOLERANCE) * min(walls)
-    if time_matched:  # every run was stopped by a time budget, the same one: the comparison is matched by time
-        pass
-    elif len(set(steps.values())) > 1 and max(steps.values()) > (1 + STEPS_TOLERANCE) * min(steps.values()):
+    # every run stopped by the same time budget is matched by time, whatever its env steps
+    if not time_matched and len(set(steps.values())) > 1 and max(steps.values()) > (1 + STEPS_TOLERANCE) * min(steps.values()):
         listed = ", ".join(f"{label} {value:,}" for label, value in steps.items())
         lines.append(f"warning: the runs' total_env_steps differ by more than {STEPS_TOLERANCE:.0%} ({listed}): "
                      f"the comparison is not compute-matched")
