@@ -85,10 +85,11 @@ def test_budget_table_and_figure_by_hand(tmp_path):
     assert tables.budget_figure(tmp_path, group).stat().st_size > 10_000  # the time table has no data: its panels stay empty
     write(tmp_path / f"laptop-{group}-steps", "distribution.json", {"unsolvable_fraction": 0.25, "unsolvable_draws": 2000})
     write(tmp_path / f"laptop-{group}-steps", f"steps-{group}-curves-total_env_steps.json", {"runs": [
-        {"run": f"out/steps/{group}-dr", "metrics": {"probe_learnability_mean": {"mean": [0.1, 0.05, 0.02]},
-                                                     "probe_success_mean": {"mean": [0.2, 0.5, 0.75]}}}]})
+        {"run": f"out/steps/{group}-dr", "metrics": {
+            "probe_learnability_mean": {"x": [10, 20, 40, 80], "mean": [0.1, 0.05, 0.03, 0.02]},
+            "probe_success_mean": {"x": [10, 20, 40, 80], "mean": [0.2, 0.5, 0.7, 0.75]}}}]})
     assert tables.make(f"laptop-{group}-steps/distribution", tmp_path).splitlines()[2] == \
-        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.750 |"
+        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.700 → 0.750 |"  # ½ the steps: the first x ≥ 40
 
 
 @pytest.mark.slow
@@ -106,18 +107,18 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
                 "curves-wall_seconds.png"} <= {path.name for path in figures.iterdir()}
         # a row per method (DR, PLR, SFL), or per method against SFL
         for kind, rows in (("ledger", 3), ("cvar", 3), ("cvar-difference", 2), ("dominate", 2), ("test-set", 3),
-                           ("buffers", 3), ("budgets", 6)):  # budgets: SFL − DR and − PLR at 3 fractions
+                           ("buffers", 3), ("budgets", 4)):  # budgets: SFL − DR and − PLR at 2 fractions
             assert tables.make(f"laptop-{group}-{table}/{kind}", plots).count("\n") == 2 + rows, kind
         page = json.loads((figures / "data" / "report.json").read_text())  # what sfl report put on the page
         assert (plots / f"laptop-{group}-{table}-report.html").stat().st_size > 10_000
         assert [run["method"] for run in page["runs"]] == ["sfl", "dr", "plr"] and len(page["headline"]) == 2
         for name in ("sfl", "dr", "plr"):  # the ledger at each budget fraction, with the load when it was copied
-            for label in (f"{table}-0.25", f"{table}-0.5", table):
+            for label in (f"{table}-0.5", table):
                 status = json.loads((figures / "data" / f"train-{label}-{group}-{name}.json").read_text())
                 assert len(status["snapshot"]["load_average"]) == 3
-    quarter = json.loads((plots / f"laptop-{group}-steps" / "data" / f"train-steps-0.25-{group}-dr.json").read_text())
+    half = json.loads((plots / f"laptop-{group}-steps" / "data" / f"train-steps-0.5-{group}-dr.json").read_text())
     status = json.loads((tmp_path / "steps" / f"{group}-dr" / "status.json").read_text())
-    assert status["total_env_steps"] >= 1_000_000 > quarter["total_env_steps"] >= 250_000  # the quick step budget
+    assert status["total_env_steps"] >= 300_000 > half["total_env_steps"] >= 150_000  # the quick step budget
     assert tables.make(f"laptop-{group}-steps/distribution", plots).count("\n") == 3
     assert tables.make(f"laptop-{group}-steps/score-analysis", plots).startswith("| score |")
     assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000

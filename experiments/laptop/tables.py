@@ -200,18 +200,20 @@ def budgets(directory: Path) -> str:
 
 
 def distribution(directory: Path) -> str:
-    """The level distribution: the unsolvable share of its plain draws, and DR's probe learnability and success
-    at its first and last probe (mean over seeds)."""
+    """The level distribution: the unsolvable share of its plain draws, and DR's probe learnability (first and
+    last probe) and success (first, at half the steps and last probe: a plateau when the last two agree), mean
+    over seeds of the smoothed curves."""
     group, _ = _parts(directory)
     drawn = _load(directory, "distribution.json")
     curves = _load(directory, f"steps-{group}-curves-total_env_steps.json")
     dr = next(run for run in curves["runs"] if _method(run["run"], group) == "dr")
-    cells = [f"{drawn['unsolvable_fraction']:.3f} of {drawn['unsolvable_draws']:,}"]
-    for metric in ("probe_learnability_mean", "probe_success_mean"):
-        points = dr["metrics"][metric]["mean"]
-        cells.append(f"{points[0]:.3f} → {points[-1]:.3f}")
-    return _table(["unsolvable draws", "DR probe learnability (first → last)", "DR probe success (first → last)"],
-                  [cells])
+    learnability, success = (dr["metrics"][metric] for metric in ("probe_learnability_mean", "probe_success_mean"))
+    half = next(i for i, x in enumerate(success["x"]) if x >= success["x"][-1] / 2)
+    cells = [f"{drawn['unsolvable_fraction']:.3f} of {drawn['unsolvable_draws']:,}",
+             f"{learnability['mean'][0]:.3f} → {learnability['mean'][-1]:.3f}",
+             " → ".join(f"{success['mean'][i]:.3f}" for i in (0, half, -1))]
+    return _table(["unsolvable draws", "DR probe learnability (first → last)",
+                   "DR probe success (first → at ½ the steps → last)"], [cells])
 
 
 def budget_figure(plots: Path, group: str) -> Path:
