@@ -123,3 +123,27 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
     assert tables.make(f"laptop-{group}-steps/score-analysis", plots).startswith("| score |")
     assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000
     assert "jaxnav-fill0.3 wall" in (plots / "laptop-cpu-time.log").read_text()
+
+
+def test_claims_table_by_hand(tmp_path):
+    """Each claim's verdict from its interval: SFL − B from --compare's B − SFL, P(SFL > B) against 0.5, the
+    buffers' seeds, and the score correlations (step table only)."""
+    group, figures = "toy-60walls", tmp_path / "laptop-toy-60walls-steps"
+    differences = [{"run": f"out/steps/{group}-dr", "reference": f"out/steps/{group}-sfl",
+                    "cvar": {"10": {"value": -0.2, "ci": [-0.3, -0.1]}},
+                    "mean_success": {"value": 0.05, "ci": [-0.01, 0.1]}}]
+    write(figures, f"steps-{group}-cvar.json", {"reference": f"out/steps/{group}-sfl", "differences": differences})
+    write(figures, f"steps-{group}-dominate.json", {"comparisons": [
+        {"run": f"out/steps/{group}-dr", "probability_of_improvement": {"value": 0.4, "ci": [0.35, 0.45]}}]})
+    write(figures, f"steps-{group}-buffers.json", {"runs": [
+        {"run": f"out/steps/{group}-sfl", "learnability_mean": {"per_seed": [0.2, 0.3, 0.25]}},
+        {"run": f"out/steps/{group}-dr", "learnability_mean": {"per_seed": [0.1, 0.15, 0.05]}}]})
+    write(figures, f"{group}-score-analysis-plr.json", {"scores": {
+        "maxmc": {"vs_success": {"r": 0.5, "p": 0.001}}, "pvl": {"vs_success": {"r": 0.1, "p": 0.2}}}})
+    assert tables.make(f"laptop-{group}-steps/claims", tmp_path).splitlines()[2:] == [
+        "| CVaR@10 % higher | dr | +0.200 [+0.100, +0.300] | SFL higher, resolved |",
+        "| mean success higher | dr | -0.050 [-0.100, +0.010] | not resolved |",
+        "| per level: P(SFL > B) above 0.5 | dr | 0.40 [0.35, 0.45] | SFL lower, resolved |",
+        "| buffer learnability higher (probe) | dr | 0.250 vs 0.100 | SFL higher, every seed |",
+        "| maxmc tracks success (PLR's levels) | — | r = 0.50, p = 0.001 | tracks success, resolved |",
+        "| pvl tracks success (PLR's levels) | — | r = 0.10, p = 0.2 | not resolved |"]

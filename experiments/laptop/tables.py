@@ -216,6 +216,56 @@ def distribution(directory: Path) -> str:
                    "DR probe success (first → at ½ the steps → last)"], [cells])
 
 
+def _verdict(stats: dict, null: float = 0.0) -> str:
+    """What a 95 % interval of SFL − B (or P(SFL > B), null 0.5) resolves."""
+    if stats.get("ci") is None:
+        return "no interval"
+    low, high = stats["ci"]
+    return "SFL higher, resolved" if low > null else "SFL lower, resolved" if high < null else "not resolved"
+
+
+def claims(directory: Path) -> str:
+    """The paper's claims against this table's data, each with what its 95 % interval resolves: SFL − B at
+    CVaR@10 % and at the mean success (paired bootstrap), P(SFL > B) per level, the probe's buffer
+    learnability (3 seeds: resolved when every SFL seed is on one side of every seed of B), and, in the
+    step table, the UED scores' correlation with success on the PLR checkpoint's levels."""
+    group, table = _parts(directory)
+    report = _load(directory, f"{table}-{group}-cvar.json")
+    if _method(report["reference"], group) != "sfl":
+        raise ValueError(f"{directory}: the reference of --compare is {report['reference']}, not the SFL run")
+    rows = []
+    for difference in report["differences"]:
+        method = _method(difference["run"], group)
+        for name, stats in (("CVaR@10 % higher", difference["cvar"]["10"]), ("mean success higher",
+                                                                            difference["mean_success"])):
+            flipped = _flip(stats)
+            rows.append([name, method, _interval(flipped, signed=True), _verdict(flipped)])
+    dominated = _load(directory, f"{table}-{group}-dominate.json")
+    for comparison in dominated["comparisons"]:
+        stats = comparison["probability_of_improvement"]
+        rows.append(["per level: P(SFL > B) above 0.5", _method(comparison["run"], group),
+                     _interval(stats, digits=2), _verdict(stats, 0.5)])
+    probes = {_method(run["run"], group): run["learnability_mean"]["per_seed"]
+              for run in _load(directory, f"{table}-{group}-buffers.json")["runs"]}
+    for method, seeds in probes.items():
+        if method == "sfl":
+            continue
+        ours = probes["sfl"]
+        verdict = ("SFL higher, every seed" if min(ours) > max(seeds) else
+                   "SFL lower, every seed" if max(ours) < min(seeds) else "seeds overlap")
+        rows.append(["buffer learnability higher (probe)", method,
+                     f"{sum(ours) / len(ours):.3f} vs {sum(seeds) / len(seeds):.3f}", verdict])
+    if table == "steps" and (directory / "data" / f"{group}-score-analysis-plr.json").exists():
+        scores = _load(directory, f"{group}-score-analysis-plr.json")["scores"]
+        for score in ("maxmc", "pvl"):
+            stats = scores[score]["vs_success"]
+            verdict = ("tracks success, resolved" if stats["r"] is not None and stats["r"] > 0 and stats["p"] < 0.05
+                       else "not resolved")
+            rows.append([f"{score} tracks success (PLR's levels)", "—",
+                         f"r = {_number(stats['r'], '.2f')}, p = {_number(stats['p'], '.2g')}", verdict])
+    return _table(["claim (SFL against B)", "B", "value [95 %]", "verdict"], rows)
+
+
 def budget_figure(plots: Path, group: str) -> Path:
     """PLOTS/laptop-GROUP-budgets.png: SFL − DR and SFL − PLR at CVaR@10 % and at the mean, by budget fraction,
     with 95 % intervals, for the step table and the time table side by side."""
@@ -259,7 +309,8 @@ def budget_figure(plots: Path, group: str) -> Path:
 
 KINDS = {"ledger": ledger, "cvar": cvar, "cvar-difference": cvar_difference, "easy-cvar": easy_cvar,
          "easy-cvar-difference": easy_cvar_difference, "dominate": dominate, "test-set": test_set,
-         "buffers": buffers, "score-analysis": score_analysis, "budgets": budgets, "distribution": distribution}
+         "buffers": buffers, "score-analysis": score_analysis, "budgets": budgets, "distribution": distribution,
+         "claims": claims}
 
 
 def make(name: str, plots: Path = PLOTS) -> str:
