@@ -275,3 +275,51 @@ def test_the_laptop_preset_keeps_the_published_proportions(env, max_steps):
         config = dry_run(env, method, "laptop")["config"]
         assert config["ppo"]["num_steps"] >= max_steps
         assert config["plr"]["capacity"] * 8 == dry_run(env, method, "paper")["config"]["plr"]["capacity"]
+
+
+def _numbers(cell: str) -> list[float]:
+    import re
+
+    return [float(number.replace(",", "")) for number in re.findall(r"\d[\d,]*(?:\.\d+)?(?:e-?\d+)?", cell)]
+
+
+def test_the_laptop_table_in_the_docs_is_the_presets():
+    """docs/train.md#laptop, cell by cell: each row's published and laptop values are what `--preset paper` and
+    `--preset laptop` resolve for the backticked keys (SFL's, PLR's for plr.*), and its ratio column is
+    laptop / published (1/8 within the rounding of a level count)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "train.md").read_text()
+    table = text[text.index("| setting | Minigrid: published |"):].split("\n\n")[0].splitlines()[2:]
+    assert len(table) >= 12
+    checked = 0
+    for line in table:
+        label, minigrid_paper, minigrid_laptop, jaxnav_paper, jaxnav_laptop, ratio = \
+            [cell.strip().strip("*") for cell in line.strip("|").split("|")]
+        for env, published, ours in (("minigrid", minigrid_paper, minigrid_laptop), ("jaxnav", jaxnav_paper, jaxnav_laptop)):
+            if "scoring env steps per training env step" in label:
+                for preset, cell in (("paper", published), ("laptop", ours)):
+                    cost = dry_run(env, "sfl", preset)["cost_per_update"]
+                    assert f"{cost['scoring_env_steps'] / cost['train_env_steps']:.2g}" == cell, (env, preset)
+                checked += 1
+                continue
+            keys = re.findall(r"`([\w.]+)`", label)
+            if not keys:
+                assert label == "network" and ratio == "—"
+                continue
+            method = "plr" if keys[0].startswith("plr.") else "sfl"
+            if keys == ["env.params"]:  # both presets: the env's own (published) level distribution
+                assert dry_run(env, method, "paper")["config"]["env"]["params"] == {} == \
+                    dry_run(env, method, "laptop")["config"]["env"]["params"]
+                continue
+            values = {}
+            for preset, cell in (("paper", published), ("laptop", ours)):
+                config = dry_run(env, method, preset)["config"]
+                values[preset] = [configuration.flatten(config)[key] for key in keys]
+                assert _numbers(cell)[:len(keys)] == pytest.approx(values[preset]), (label, env, preset)
+            first = values["laptop"][0] / values["paper"][0]
+            if ratio != "—":
+                assert first == pytest.approx({"1": 1.0, "1/8": 1 / 8}[ratio], rel=0.05), (label, env)
+            checked += 1
+    assert checked >= 2 * 10
