@@ -81,7 +81,7 @@ def test_budget_table_and_figure_by_hand(tmp_path):
         "| 0.25 | sfl − dr | +0.100 [+0.050, +0.200] | +0.050 |",
         "| 0.25 | sfl − plr | -0.050 [-0.100, +0.050] | -0.025 |",
         "| 1 | sfl − dr | +0.300 [+0.250, +0.400] | +0.150 |",
-        "| 1 | sfl − plr | -0.000 [-0.050, +0.100] | -0.000 |"]
+        "| 1 | sfl − plr | +0.000 [-0.050, +0.100] | +0.000 |"]
     assert tables.budget_figure(tmp_path, group).stat().st_size > 10_000  # the time table has no data: its panels stay empty
     write(tmp_path / f"laptop-{group}-steps", "distribution.json", {"unsolvable_fraction": 0.25, "unsolvable_draws": 2000})
     write(tmp_path / f"laptop-{group}-steps", f"steps-{group}-curves-total_env_steps.json", {"runs": [
@@ -147,3 +147,19 @@ def test_claims_table_by_hand(tmp_path):
         "| buffer learnability higher (probe) | dr | 0.250 vs 0.100 | SFL higher, every seed |",
         "| maxmc tracks success (PLR's levels) | — | r = 0.50, p = 0.001 | tracks success, resolved |",
         "| pvl tracks success (PLR's levels) | — | r = 0.10, p = 0.2 | not resolved |"]
+
+
+def test_difficulty_table_by_hand(tmp_path):
+    """A row per distribution of the env, from its groups' files; a group without a time table shows —."""
+    for group, unsolvable, dr_cvar in (("toy-60walls", 0.15, -0.2), ("toy-25walls", 0.01, 0.1)):
+        figures = tmp_path / f"laptop-{group}-steps"
+        write(figures, "distribution.json", {"unsolvable_fraction": unsolvable, "unsolvable_draws": 10000})
+        write(figures, f"steps-{group}-curves-total_env_steps.json", {"runs": [
+            {"run": f"out/steps/{group}-dr", "metrics": {"probe_learnability_mean": {"x": [1, 2], "mean": [0.1, 0.04]}}}]})
+        write(figures, f"steps-{group}-cvar.json", {"reference": f"out/steps/{group}-sfl", "differences": [
+            {"run": f"out/steps/{group}-dr", "cvar": {"10": {"value": dr_cvar, "ci": [dr_cvar - 0.1, dr_cvar + 0.1]}},
+             "mean_success": {"value": 0.0, "ci": None}}]})
+    write(tmp_path / "laptop-other-60walls-steps", "distribution.json", {"unsolvable_fraction": 0.5})  # another env
+    assert tables.make("laptop-toy/difficulty", tmp_path).splitlines()[2:] == [
+        "| 25walls | 0.010 | 0.040 | -0.100 [-0.200, +0.000] | — | +0.000 | — |",
+        "| 60walls | 0.150 | 0.040 | +0.200 [+0.100, +0.300] | — | +0.000 | — |"]

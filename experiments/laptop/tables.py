@@ -49,11 +49,11 @@ def _table(header, rows) -> str:
 
 def _interval(stats: dict, digits: int = 3, signed: bool = False) -> str:
     """A statistic with its bootstrap interval: `0.340 [0.200, 0.450]`."""
-    value = stats["value"] if "value" in stats else stats["mean"]
+    value = (stats["value"] if "value" in stats else stats["mean"]) + 0.0  # + 0.0: no "-0.000" from a negated zero
     sign = "+" if signed else ""
     text = f"{value:{sign}.{digits}f}"
     if stats.get("ci") is not None:
-        low, high = stats["ci"]
+        low, high = (bound + 0.0 for bound in stats["ci"])
         text += f" [{low:{sign}.{digits}f}, {high:{sign}.{digits}f}]"
     return text
 
@@ -266,6 +266,33 @@ def claims(directory: Path) -> str:
     return _table(["claim (SFL against B)", "B", "value [95 %]", "verdict"], rows)
 
 
+def difficulty(directory: Path) -> str:
+    """The difficulty axis of one env (`laptop-ENV/difficulty`): a row per level distribution it trained on
+    (each group `laptop-ENV-DISTRIBUTION-*`), its unsolvable share, DR's last probe learnability, and SFL − DR
+    at CVaR@10 % and at the mean success at the whole step and time budgets, with 95 % intervals."""
+    env = directory.name.removeprefix("laptop-")
+    rows = []
+    for steps in sorted(directory.parent.glob(f"laptop-{env}-*-steps")):
+        group, _ = _parts(steps)
+        if not (steps / "data" / "distribution.json").exists():
+            continue
+        drawn = _load(steps, "distribution.json")
+        curves = _load(steps, f"steps-{group}-curves-total_env_steps.json")
+        dr = next(run for run in curves["runs"] if _method(run["run"], group) == "dr")
+        cells = [group.removeprefix(f"{env}-"), f"{drawn['unsolvable_fraction']:.3f}",
+                 f"{dr['metrics']['probe_learnability_mean']['mean'][-1]:.3f}"]
+        for key in ("cvar10", "mean"):
+            for table in ("steps", "time"):
+                whole = [row for row in by_budget(directory.parent, group, table)
+                         if row["fraction"] == 1 and row["method"] == "dr"]
+                cells.append(_interval(whole[0][key], signed=True) if whole else "—")
+        rows.append(cells)
+    if not rows:
+        raise FileNotFoundError(f"no laptop-{env}-*-steps/data/distribution.json under {directory.parent}")
+    return _table(["distribution", "unsolvable draws", "DR probe learnability (last)", "SFL − DR CVaR@10%, steps",
+                   "time", "SFL − DR mean, steps", "time"], rows)
+
+
 def budget_figure(plots: Path, group: str) -> Path:
     """PLOTS/laptop-GROUP-budgets.png: SFL − DR and SFL − PLR at CVaR@10 % and at the mean, by budget fraction,
     with 95 % intervals, for the step table and the time table side by side."""
@@ -310,7 +337,7 @@ def budget_figure(plots: Path, group: str) -> Path:
 KINDS = {"ledger": ledger, "cvar": cvar, "cvar-difference": cvar_difference, "easy-cvar": easy_cvar,
          "easy-cvar-difference": easy_cvar_difference, "dominate": dominate, "test-set": test_set,
          "buffers": buffers, "score-analysis": score_analysis, "budgets": budgets, "distribution": distribution,
-         "claims": claims}
+         "claims": claims, "difficulty": difficulty}
 
 
 def make(name: str, plots: Path = PLOTS) -> str:
