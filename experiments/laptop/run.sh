@@ -103,11 +103,14 @@ once() {
     git commit -q -m "laptop artifact: $(basename "$file")" -- "$plots" > /dev/null 2>&1 || true; fi
 }
 
-# names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), in the spec's order.
+# names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), GROUP-sfl first (the reference
+# of every comparison), then the others in the spec's order.
 names() {
   sfl sweep status "$out" --json | "$python" -c 'import fnmatch, json, sys
-print(" ".join(row["name"] for row in json.load(sys.stdin)
-               if fnmatch.fnmatchcase(row["name"], sys.argv[1] + "-*") and sys.argv[2] in row["snapshots"]))' "$1" "$2"
+group, label = sys.argv[1:]
+names = [row["name"] for row in json.load(sys.stdin)
+         if fnmatch.fnmatchcase(row["name"], group + "-*") and label in row["snapshots"]]
+print(" ".join(sorted(names, key=lambda name: name != group + "-sfl")))' "$1" "$2"
 }
 
 # evaluate GROUP TABLE FRACTION: CVaR and mean success of every run of the group copied at that budget fraction,
@@ -186,11 +189,20 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
 # CPU seconds (user + system) of this shell and of its children that have ended (/proc/PID/stat fields 14-17).
 cpu_seconds() { awk -v tick="$(getconf CLK_TCK)" '{printf "%.1f", ($14 + $15 + $16 + $17) / tick}' "/proc/$$/stat"; }
+# One line per group and call of this script, an interrupted one too (marked): a group's total is the sum of its lines.
+current=""
+record_time() {
+  [ -n "$current" ] || return 0
+  echo "$(date -u +%FT%TZ) $current wall $((SECONDS - wall_before)) s, CPU $(awk -v a="$(cpu_seconds)" -v b="$cpu_before" \
+    'BEGIN {printf "%.0f", a - b}') s (user + system, $(nproc) cores)$1" >> "$plots/laptop-cpu-time.log"
+  current=""
+}
+trap 'record_time ", interrupted"' EXIT
+trap 'exit 143' TERM INT
 for name in "${groups[@]}"; do
   say "group $name; results in $out, figures in $plots/laptop-$name-{steps,time}"
-  cpu_before=$(cpu_seconds) wall_before=$SECONDS
+  cpu_before=$(cpu_seconds) wall_before=$SECONDS current=$name
   group "$name"
-  echo "$(date -u +%FT%TZ) $name wall $((SECONDS - wall_before)) s, CPU $(awk -v a="$(cpu_seconds)" -v b="$cpu_before" \
-    'BEGIN {printf "%.0f", a - b}') s (user + system, $(nproc) cores)" >> "$plots/laptop-cpu-time.log"
+  record_time ""
 done
 say "done: figures and data in $plots/laptop-*, one page per table: $plots/laptop-*-report.html"
