@@ -103,11 +103,14 @@ once() {
     git commit -q -m "laptop artifact: $(basename "$file")" -- "$plots" > /dev/null 2>&1 || true; fi
 }
 
-# names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), in the spec's order.
+# names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), GROUP-sfl first (the reference
+# of every comparison), then the others in the spec's order.
 names() {
   sfl sweep status "$out" --json | "$python" -c 'import fnmatch, json, sys
-print(" ".join(row["name"] for row in json.load(sys.stdin)
-               if fnmatch.fnmatchcase(row["name"], sys.argv[1] + "-*") and sys.argv[2] in row["snapshots"]))' "$1" "$2"
+group, label = sys.argv[1:]
+names = [row["name"] for row in json.load(sys.stdin)
+         if fnmatch.fnmatchcase(row["name"], group + "-*") and label in row["snapshots"]]
+print(" ".join(sorted(names, key=lambda name: name != group + "-sfl")))' "$1" "$2"
 }
 
 # evaluate GROUP TABLE FRACTION: CVaR and mean success of every run of the group copied at that budget fraction,
