@@ -15,14 +15,20 @@ README = ROOT / "plots" / "README.md"
 tables = load_script("experiments/laptop/tables.py", "laptop_tables")
 
 
+# The tables plots/README.md shows of each group whose pipeline has finished (its time table's report.json).
+STEP_KINDS = ("distribution", "ledger", "cvar", "cvar-difference", "budgets", "claims", "dominate", "test-set",
+              "buffers", "score-analysis")
+TIME_KINDS = ("ledger", "cvar", "cvar-difference", "budgets", "claims", "dominate", "test-set", "buffers")
+
+
 def test_every_table_in_plots_readme_is_its_data():
-    names = [match["name"] for match in tables.MARKER.finditer(README.read_text())]
-    for env, kinds in (("jaxnav", ("ledger", "cvar", "cvar-difference", "easy-cvar", "dominate", "test-set",
-                                   "buffers", "score-analysis")),
-                       ("minigrid", ("ledger", "cvar", "cvar-difference", "dominate", "test-set", "buffers",
-                                     "score-analysis"))):
-        assert f"laptop-{env}-steps/{kinds[0]}" in names and f"laptop-{env}-time/ledger" in names
-        assert {f"laptop-{env}-steps/{kind}" for kind in kinds} <= set(names), env
+    names = set(match["name"] for match in tables.MARKER.finditer(README.read_text()))
+    groups = [path.name.removeprefix("laptop-").removesuffix("-time") for path in sorted(README.parent.glob("laptop-*-time"))
+              if (path / "data" / "report.json").exists()]
+    assert groups, "no laptop group has finished: run experiments/laptop/run.sh --only GROUP"
+    for group in groups:
+        assert {f"laptop-{group}-steps/{kind}" for kind in STEP_KINDS} <= names, group
+        assert {f"laptop-{group}-time/{kind}" for kind in TIME_KINDS} <= names, group
     assert tables.differing(README) == []
 
 
