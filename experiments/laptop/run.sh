@@ -99,8 +99,15 @@ once() {
   mkdir -p "$(dirname "$file")"
   if ! "$@" > "$file.partial"; then rm -f "$file.partial"; say "failed: $* (see above)"; return 1; fi
   mv "$file.partial" "$file"
-  if [ "$commit" = 1 ]; then git add -- "$file" "$(dirname "$file")"/.. > /dev/null 2>&1 || true
-    git commit -q -m "laptop artifact: $(basename "$file")" -- "$plots" > /dev/null 2>&1 || true; fi
+  commit_files "$(basename "$file")" "$file" "$(dirname "$file")"/..
+}
+
+# commit_files WHAT PATH...: with --commit, commit PATHs (under PLOTS) as "laptop artifact: WHAT".
+commit_files() {
+  [ "$commit" = 1 ] || return 0
+  local what=$1; shift
+  git add -- "$@" > /dev/null 2>&1 || true
+  git commit -q -m "laptop artifact: $what" -- "$plots" > /dev/null 2>&1 || true
 }
 
 # names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), GROUP-sfl first (the reference
@@ -180,6 +187,8 @@ group() {
     for fraction in 0.25 0.5 1; do evaluate "$group" "$table" "$fraction"; done
   done
   "$python" "$here/tables.py" --plots "$plots" --budget-figure "$group"
+  commit_files "$group's budget figure and report pages" "$plots/laptop-$group-budgets.png" \
+    "$plots/laptop-$group-steps-report.html" "$plots/laptop-$group-time-report.html"
 }
 
 mkdir -p "$out/levels" "$out/results" "$plots"
@@ -195,6 +204,7 @@ record_time() {
   [ -n "$current" ] || return 0
   echo "$(date -u +%FT%TZ) $current wall $((SECONDS - wall_before)) s, CPU $(awk -v a="$(cpu_seconds)" -v b="$cpu_before" \
     'BEGIN {printf "%.0f", a - b}') s (user + system, $(nproc) cores)$1" >> "$plots/laptop-cpu-time.log"
+  commit_files "$current's CPU time" "$plots/laptop-cpu-time.log"
   current=""
 }
 trap 'record_time ", interrupted"' EXIT
