@@ -170,8 +170,9 @@ def _flip(stats: dict) -> dict:
     return {"value": -stats["value"], "ci": None if ci is None else [-ci[1], -ci[0]]}
 
 
-def by_budget(plots: Path, group: str, table: str) -> list[dict]:
-    """[{fraction, method, cvar10, mean}] of SFL − method at each budget fraction the data has."""
+def by_budget(plots: Path, group: str, table: str, against=AGAINST) -> list[dict]:
+    """[{fraction, method, cvar10, mean}] of SFL − method (each of `against`; None: every run compared) at
+    each budget fraction the data has."""
     rows = []
     for fraction in FRACTIONS:
         label = table if fraction == "1" else f"{table}-{fraction}"
@@ -183,7 +184,7 @@ def by_budget(plots: Path, group: str, table: str) -> list[dict]:
             raise ValueError(f"{path}: the reference of --compare is {report['reference']}, not the SFL run")
         for difference in report["differences"]:
             method = _method(difference["run"], group)
-            if method in AGAINST:
+            if against is None or method in against:
                 rows.append({"fraction": float(fraction), "method": method,
                              "cvar10": _flip(difference["cvar"]["10"]), "mean": _flip(difference["mean_success"])})
     return rows
@@ -199,15 +200,20 @@ def budgets(directory: Path) -> str:
     return _table(["budget fraction", "difference", "CVaR@10%", "mean success"], rows)
 
 
+def _dr_curves(steps_directory: Path, group: str) -> dict:
+    """DR's smoothed probe curves against total_env_steps in the group's step table: {metric: {x, mean, se}}."""
+    curves = _load(steps_directory, f"steps-{group}-curves-total_env_steps.json")
+    return next(run for run in curves["runs"] if _method(run["run"], group) == "dr")["metrics"]
+
+
 def distribution(directory: Path) -> str:
     """The level distribution: the unsolvable share of its plain draws, and DR's probe learnability (first and
     last probe) and success (first, at half the steps and last probe: a plateau when the last two agree), mean
     over seeds of the smoothed curves."""
     group, _ = _parts(directory)
     drawn = _load(directory, "distribution.json")
-    curves = _load(directory, f"steps-{group}-curves-total_env_steps.json")
-    dr = next(run for run in curves["runs"] if _method(run["run"], group) == "dr")
-    learnability, success = (dr["metrics"][metric] for metric in ("probe_learnability_mean", "probe_success_mean"))
+    dr = _dr_curves(directory, group)
+    learnability, success = dr["probe_learnability_mean"], dr["probe_success_mean"]
     half = next(i for i, x in enumerate(success["x"]) if x >= success["x"][-1] / 2)
     cells = [f"{drawn['unsolvable_fraction']:.3f} of {drawn['unsolvable_draws']:,}",
              f"{learnability['mean'][0]:.3f} → {learnability['mean'][-1]:.3f}",
@@ -230,16 +236,12 @@ def claims(directory: Path) -> str:
     learnability (3 seeds: resolved when every SFL seed is on one side of every seed of B), and, in the
     step table, the UED scores' correlation with success on the PLR checkpoint's levels."""
     group, table = _parts(directory)
-    report = _load(directory, f"{table}-{group}-cvar.json")
-    if _method(report["reference"], group) != "sfl":
-        raise ValueError(f"{directory}: the reference of --compare is {report['reference']}, not the SFL run")
+    _load(directory, f"{table}-{group}-cvar.json")  # the whole budget's comparison: FileNotFoundError if missing
     rows = []
-    for difference in report["differences"]:
-        method = _method(difference["run"], group)
-        for name, stats in (("CVaR@10 % higher", difference["cvar"]["10"]), ("mean success higher",
-                                                                            difference["mean_success"])):
-            flipped = _flip(stats)
-            rows.append([name, method, _interval(flipped, signed=True), _verdict(flipped)])
+    for row in by_budget(directory.parent, group, table, against=None):
+        if row["fraction"] == 1:
+            for name, key in (("CVaR@10 % higher", "cvar10"), ("mean success higher", "mean")):
+                rows.append([name, row["method"], _interval(row[key], signed=True), _verdict(row[key])])
     dominated = _load(directory, f"{table}-{group}-dominate.json")
     for comparison in dominated["comparisons"]:
         stats = comparison["probability_of_improvement"]
@@ -277,10 +279,8 @@ def difficulty(directory: Path) -> str:
         if not (steps / "data" / "distribution.json").exists():
             continue
         drawn = _load(steps, "distribution.json")
-        curves = _load(steps, f"steps-{group}-curves-total_env_steps.json")
-        dr = next(run for run in curves["runs"] if _method(run["run"], group) == "dr")
         cells = [group.removeprefix(f"{env}-"), f"{drawn['unsolvable_fraction']:.3f}",
-                 f"{dr['metrics']['probe_learnability_mean']['mean'][-1]:.3f}"]
+                 f"{_dr_curves(steps, group)['probe_learnability_mean']['mean'][-1]:.3f}"]
         for key in ("cvar10", "mean"):
             for table in ("steps", "time"):
                 whole = [row for row in by_budget(directory.parent, group, table)
