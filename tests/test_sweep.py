@@ -281,3 +281,69 @@ updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
     assert "# start: sfl train --env minigrid --method dr" in log and "# resume (interrupted): sfl train --resume" in log
     assert "# resume" not in sweeps.log_path(sweep.out, "minigrid-sfl").read_text()
     assert [row["job_id"] for row in rows] == [job["job_id"] for job in submitted]
+
+
+def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):
+    # 100 env steps and 1 s per update. Budgets 400 steps / 6 s with snapshots at ½: copies at updates 2, 3, 4, 6.
+    # Doubled (800 / 12 s), the old whole copies are the new halves, the old halves sit at no fraction (earlier/),
+    # and the run goes on from update 6 to the new stops, at 8 and 12.
+    text = """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
+updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    done = lambda path: json.loads((path / "minigrid-dr" / "status.json").read_text())["updates_done"]
+    spec.write_text(spec.read_text().replace("step_budget = 400", "step_budget = 800").replace('"6s"', '"12s"'))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 0 and (exp / "steps").exists() and not (exp / sweeps.EARLIER).exists()  # a dry run moves nothing
+    assert ("minigrid-dr: budgets grow (step_budget: 400 -> 800; time_budget: \"6s\" -> \"12s\"); snapshots "
+            "steps-0.5 -> earlier/steps-200, steps -> steps-0.5, time-0.5 -> earlier/time-3s, time -> time-0.5") in err
+    assert f"sfl train --resume {exp}/runs/minigrid-dr --step-budget 800 --time-budget 12s" in out
+    assert run_cli("sweep", spec)[0] == 0
+    assert {label: done(exp / label) for label in ("steps-0.5", "steps", "time-0.5", "time")} == {
+        "steps-0.5": 4, "steps": 8, "time-0.5": 6, "time": 12}
+    assert done(exp / "earlier" / "steps-200") == 2 and done(exp / "earlier" / "time-3s") == 3
+    assert not (exp / sweeps.experiment.MOVES_FILE).exists() and not (exp / ".growth-staging").exists()
+    assert json.loads((exp / "sweep.json").read_text())["runs"]["minigrid-dr"]["step_budget"] == 800
+    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 1
+    # ×1.5 more (1200 / 18 s): the run, at 1200 steps, is past the new half (600) and holds no copy there
+    spec.write_text(spec.read_text().replace("step_budget = 800", "step_budget = 1200").replace('"12s"', '"18s"'))
+    code, out, err = run_cli("sweep", spec)
+    assert code == 1 and out == "" and "is already past steps-0.5 of its grown budget" in err
+    assert done(exp / "steps-0.5") == 4 and json.loads((exp / "sweep.json").read_text())["runs"]["minigrid-dr"][
+        "step_budget"] == 800  # nothing moved, nothing recorded
+    shrunk = spec.read_text().replace("step_budget = 1200", "step_budget = 400").replace('"18s"', '"12s"')
+    spec.write_text(shrunk)
+    code, _, err = run_cli("sweep", spec)
+    assert code == 1 and "(step_budget: 800 -> 400)" in err and "only their budgets may grow" in err
+
+
+def test_a_run_that_finished_its_updates_cannot_grow_and_one_without_snapshots_goes_on_to_its_new_budget(
+        tmp_path, run_cli, fake_train):
+    spec = write(tmp_path, GRID)
+    assert run_cli("sweep", spec)[0] == 0
+    grown = spec.read_text().replace("step_budget = 1e6", "step_budget = 2e6")
+    spec.write_text(grown)
+    code, _, err = run_cli("sweep", spec)
+    assert code == 1 and "finished its 5 updates before its budgets" in err
+    text = """[sweep]\nout = "{out}"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nupdates = 20\nstep_budget = 300\n"""
+    (tmp_path / "other").mkdir()
+    spec = write(tmp_path / "other", text)
+    assert run_cli("sweep", spec)[0] == 0
+    spec.write_text(spec.read_text().replace("step_budget = 300", "step_budget = 500"))
+    assert run_cli("sweep", spec)[0] == 0
+    status = json.loads((tmp_path / "other" / "exp" / "runs" / "minigrid-dr" / "status.json").read_text())
+    assert (status["updates_done"], status["step_budget"]) == (5, 500)
+
+
+def test_snapshot_moves_finish_after_a_kill_part_way(tmp_path):
+    # two moves that chain (a -> b while b -> c): staged first, so a kill after the first staging loses nothing
+    for name in ("a", "b"):
+        (tmp_path / name / "run").mkdir(parents=True)
+        (tmp_path / name / "run" / "what").write_text(name)
+    (tmp_path / sweeps.experiment.MOVES_FILE).write_text(json.dumps([["a/run", "b/run"], ["b/run", "c/run"]]))
+    (tmp_path / ".growth-staging").mkdir()
+    os.replace(tmp_path / "a" / "run", tmp_path / ".growth-staging" / "0")  # killed here
+    sweeps.experiment._finish_moves(tmp_path)
+    assert (tmp_path / "b" / "run" / "what").read_text() == "a" and (tmp_path / "c" / "run" / "what").read_text() == "b"
+    assert not (tmp_path / "a" / "run").exists() and not (tmp_path / sweeps.experiment.MOVES_FILE).exists()

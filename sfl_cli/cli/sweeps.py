@@ -38,7 +38,8 @@ def sweep(
     """Run a sweep: the grid of a spec (envs × methods × seeds or seed groups × --set variants × budgets, less
     its exclusions) as named runs under one experiment directory. Idempotent: finished runs (and runs stopped by
     their budget) are skipped, unfinished ones resumed with `sfl train --resume`, new ones started; a spec that
-    changes a run the directory holds is refused. `sfl sweep status DIR`: a table of the runs (state, updates,
+    changes a run the directory holds is refused, except that its budgets may grow (it continues where it
+    stopped; its snapshots move to the new fractions they sit at). `sfl sweep status DIR`: a table of the runs (state, updates,
     total_env_steps, wall time, the limit that stopped each)."""
     from sfl_cli import sweep as sweeps
 
@@ -50,8 +51,10 @@ def sweep(
     if directory is not None:
         raise SflError(f"unexpected argument {directory}; `sfl sweep SWEEP.toml` takes one spec (or: sfl sweep status DIR)")
     plan = sweeps.load(spec, out, executor, concurrent)
-    sweeps.record(plan, write=False)
-    steps = sweeps.plan(plan, sweeps.select(plan, only) if only else None)
+    growths = sweeps.record(plan, write=False)
+    steps = sweeps.plan(plan, sweeps.select(plan, only) if only else None, growths)
+    for grown in growths.values():
+        stderr.print(("dry run: " if dry_run else "") + grown.describe(), highlight=False, markup=False, soft_wrap=True)
     todo = [run for run, step in steps if step is not None]
     if dry_run:
         rows = [{"name": run.name, "next": None if step is None else step[1],
