@@ -318,8 +318,8 @@ def test_the_laptop_table_in_the_docs_is_the_presets():
                 config = dry_run(env, method, preset)["config"]
                 values[preset] = [configuration.flatten(config)[key] for key in keys]
                 assert _numbers(cell)[:len(keys)] == pytest.approx(values[preset]), (label, env, preset)
-            first = values["laptop"][0] / values["paper"][0]
             if ratio != "—":
+                first = values["laptop"][0] / values["paper"][0]
                 assert first == pytest.approx({"1": 1.0, "1/8": 1 / 8}[ratio], rel=0.05), (label, env)
             checked += 1
     assert checked >= 2 * 10

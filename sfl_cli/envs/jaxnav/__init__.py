@@ -61,8 +61,10 @@ class JaxNav(base.Environment):
         # rollouts (512 steps, beyond the 500-step episode limit, so PLR scores every level), 1/8 of the published
         # envs, and every count of levels scaled by the same 1/8, so that SFL's scoring-to-training env steps per
         # update (625 levels x 1000 steps / 50 updates over 32 x 512: 0.76) and its buffer's share of the scored
-        # levels (2 %) are the published ones. A small network and a larger step size: learning per CPU second.
-        "laptop": {"ppo.num_envs": 32, "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "network.hidden_size": 64,
+        # levels (2 %) are the published ones. A small network, a larger step size and an entropy bonus: learning
+        # per CPU second (with 1/8 of the envs and no bonus the policy's spread collapses before it reaches goals:
+        # docs/train.md#laptop).
+        "laptop": {"ppo.num_envs": 32, "ppo.lr": 1e-3, "ppo.clip_eps": 0.2, "ppo.ent_coef": 0.01, "network.hidden_size": 64,
                    "network.gru_size": 64, "network.head_size": 64, "sfl.num_levels": 625, "sfl.buffer_size": 12,
                    "sfl.score_batch": 625, "plr.capacity": 500, "eval.every": 50, "probe.levels": 32,
                    "probe.every": 50},
