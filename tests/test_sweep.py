@@ -85,6 +85,7 @@ def test_dry_run_lists_every_command_and_writes_nothing(tmp_path, run_cli):
     assert code == 0
     rows = json.loads(out)["runs"]
     assert [row["next"] for row in rows] == ["start"] * 3
+    assert [(row["step_budget"], row["time_budget"]) for row in rows] == [(1000000, None)] * 3
     assert rows[0]["command"].startswith("sfl train --env minigrid --method dr --preset cpu --seed 0 --seeds 1 --out ")
     assert not (tmp_path / "exp").exists()
 

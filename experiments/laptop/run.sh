@@ -15,6 +15,7 @@
 # compilation; one run serves both, copied at a quarter, a half and the whole of each budget.
 # Per group, into PLOTS/laptop-GROUP-{steps,time}/ (figures) and their data/ (every --json):
 #   distribution.json   the distribution's unsolvable fraction (`sfl sample-levels`, plain draws)
+#   budgets.json        the spec's budgets of each run: when they grow, the group's evaluations are made again
 #   train-*.json        each run's ledger at each budget (status.json) and its snapshot's load average
 #   TABLE-FRACTION-GROUP-cvar.json   CVaR and mean success with 95 % intervals, SFL against each method, at
 #                       each budget fraction, on the shipped level set of the distribution trained on
@@ -40,7 +41,7 @@ while [ $# -gt 0 ]; do
     --commit) commit=1 ;;
     --out) out="$2"; shift ;;
     --plots) plots="$2"; shift ;;
-    -h|--help) sed -n '2,31p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) awk 'NR > 1 && !/^#/ {exit} NR > 1 {sub(/^# ?/, ""); print}' "$0"; exit 0 ;;
     *) echo "run.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -178,6 +179,20 @@ group() {
   # shellcheck disable=SC2086
   once "$plots/laptop-$group-steps/data/distribution.json" sfl sample-levels --env "$env" $params -n "$draws" --seed 7 \
     -o "$out/levels/$group-draws.parquet" --force --json
+  # The spec's budgets of the group's runs: when they have grown (docs/sweeps.md: the runs continue, their
+  # snapshots move to the new fractions), every evaluation of the group is made again; the per-level results
+  # stay cached in the snapshots that moved.
+  local stamp="$plots/laptop-$group-steps/data/budgets.json" budgets
+  budgets=$(sfl sweep "$spec" --out "$out" --only "name=$group-*" --dry-run --json | "$python" -c 'import json, sys
+print(json.dumps({row["name"]: [row["step_budget"], row["time_budget"]] for row in json.load(sys.stdin)["runs"]}, sort_keys=True))')
+  if [ -s "$stamp" ] && [ "$(cat "$stamp")" != "$budgets" ]; then
+    say "the budgets of $group changed ($(cat "$stamp") -> $budgets): its evaluations are made again"
+    find "$plots/laptop-$group-steps/data" "$plots/laptop-$group-time/data" -name '*.json' ! -name distribution.json \
+      ! -name budgets.json -delete 2> /dev/null || true
+    rm -rf "$out/results/"*"$group-"* "$plots/laptop-$group-steps/buffers" "$plots/laptop-$group-time/buffers"
+  fi
+  echo "$budgets" > "$stamp"
+  commit_files "$group's budgets" "$plots/laptop-$group-steps/data" "$plots/laptop-$group-time/data"
   if [ ! -s "$plots/laptop-$group-time/data/report.json" ]; then
     say "train $group: sfl sweep $spec --only name=$group-* ($(cut -d' ' -f1-3 /proc/loadavg))"
     sfl sweep "$spec" --out "$out" --only "name=$group-*" > /dev/null

@@ -32,8 +32,8 @@ def sweep(
                                    "repeatable: all must match); the rest wait."),
     wait: bool = typer.Option(False, "--wait", help="slurm: wait until every job has ended, then print the status "
                               "(default: print the job ids and return; watch with `sfl sweep status DIR`)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the status rows (with --dry-run: the runs and their "
-                                 "commands; slurm without --wait: the job ids) as JSON on stdout."),
+    as_json: bool = typer.Option(False, "--json", help="Print the status rows (with --dry-run: the runs, their "
+                                 "budgets and commands; slurm without --wait: the job ids) as JSON on stdout."),
 ):
     """Run a sweep: the grid of a spec (envs × methods × seeds or seed groups × --set variants × budgets, less
     its exclusions) as named runs under one experiment directory. Idempotent: finished runs (and runs stopped by
@@ -57,7 +57,8 @@ def sweep(
         stderr.print(("dry run: " if dry_run else "") + grown.describe(), highlight=False, markup=False, soft_wrap=True)
     todo = [run for run, step in steps if step is not None]
     if dry_run:
-        rows = [{"name": run.name, "next": None if step is None else step[1],
+        rows = [{"name": run.name, "step_budget": run.step_budget, "time_budget": run.time_budget,
+                 "next": None if step is None else step[1],
                  "command": None if step is None else sweeps.command_line(step[0])} for run, step in steps]
         if as_json:
             print_json({"out": str(plan.out), "executor": plan.executor, "runs": rows})
