@@ -348,3 +348,21 @@ def test_snapshot_moves_finish_after_a_kill_part_way(tmp_path):
     sweeps.experiment._finish_moves(tmp_path)
     assert (tmp_path / "b" / "run" / "what").read_text() == "a" and (tmp_path / "c" / "run" / "what").read_text() == "b"
     assert not (tmp_path / "a" / "run").exists() and not (tmp_path / sweeps.experiment.MOVES_FILE).exists()
+
+
+def test_only_the_chosen_runs_grow(tmp_path, run_cli, fake_train):
+    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr", "sfl"]
+updates = 20\nstep_budget = 300\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    spec.write_text(spec.read_text().replace("step_budget = 300", "step_budget = 600"))
+    code, _, err = run_cli("sweep", spec, "--only", "method=dr")
+    assert code == 0 and "minigrid-dr: budgets grow" in err and "minigrid-sfl" not in err
+    exp = tmp_path / "exp"
+    stored = json.loads((exp / "sweep.json").read_text())["runs"]
+    assert (stored["minigrid-dr"]["step_budget"], stored["minigrid-sfl"]["step_budget"]) == (600, 300)
+    done = lambda path: json.loads((path / "status.json").read_text())["updates_done"]
+    assert (done(exp / "steps" / "minigrid-dr"), done(exp / "steps" / "minigrid-sfl")) == (6, 3)
+    assert done(exp / "earlier" / "steps-300" / "minigrid-dr") == 3 and not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
+    assert run_cli("sweep", spec)[0] == 0  # now the other one
+    assert done(exp / "steps" / "minigrid-sfl") == 6

@@ -51,8 +51,9 @@ def sweep(
     if directory is not None:
         raise SflError(f"unexpected argument {directory}; `sfl sweep SWEEP.toml` takes one spec (or: sfl sweep status DIR)")
     plan = sweeps.load(spec, out, executor, concurrent)
-    growths = sweeps.record(plan, write=False)
-    steps = sweeps.plan(plan, sweeps.select(plan, only) if only else None, growths)
+    chosen = sweeps.select(plan, only) if only else None
+    growths = sweeps.record(plan, write=False, chosen=chosen)
+    steps = sweeps.plan(plan, chosen, growths)
     for grown in growths.values():
         stderr.print(("dry run: " if dry_run else "") + grown.describe(), highlight=False, markup=False, soft_wrap=True)
     todo = [run for run, step in steps if step is not None]
@@ -71,7 +72,7 @@ def sweep(
     if plan.executor == "slurm":
         sweeps.slurm_executor(plan)  # refuses before anything is written when SLURM is out of reach
     with sweeps.lock(plan.out):
-        sweeps.record(plan)
+        sweeps.record(plan, chosen=chosen)
         say = lambda text: stderr.print(f"[{time.strftime('%H:%M:%S')}] {text}", highlight=False, markup=False)
         done = len(steps) - len(todo)
         if plan.executor == "slurm":

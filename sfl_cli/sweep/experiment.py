@@ -23,11 +23,12 @@ def log_path(out: Path, run: Run | str) -> Path:
     return Path(out) / "logs" / f"{run if isinstance(run, str) else run.name}.log"
 
 
-def record(sweep: Sweep, write: bool = True) -> dict[str, Growth]:
+def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) -> dict[str, Growth]:
     """Checks the sweep against what its experiment directory was started with: runs it holds may not change
     (SflError, with the difference), except that their budgets may grow (`growth`); new runs may be added.
     When `write`: moves the snapshots of grown runs to their new fractions and writes EXP/sweep.json (all runs).
-    -> {name: Growth} of the runs whose budgets grow (what `plan` needs to tell their next steps)."""
+    Only the `chosen` runs (default all: `--only`) grow; the others keep their record until they are chosen.
+    -> {name: Growth} of the chosen runs whose budgets grow (what `plan` needs to tell their next steps)."""
     path = sweep.out / SWEEP_FILE
     if write:
         _finish_moves(sweep.out)
@@ -46,13 +47,15 @@ def record(sweep: Sweep, write: bool = True) -> dict[str, Growth]:
                 raise SflError(f"{sweep.spec_path} changes run {run.name} of {sweep.out} ({'; '.join(changes)}); a "
                                f"sweep continues the runs it started as they are (only their budgets may grow): "
                                f"restore the spec, name the changed run differently, or give another --out")
-            growths[run.name] = grown
+            if chosen is None or run.name in {run.name for run in chosen}:
+                growths[run.name] = grown
     if write:
         moves = [(source, target) for grown in growths.values() for source, target in grown.moves]
         if moves:
             runs.write_json(sweep.out / MOVES_FILE, moves)
             _finish_moves(sweep.out)
-        merged = {**stored, **{run.name: run.record() for run in sweep.runs}}
+        merged = {**stored, **{run.name: run.record() for run in sweep.runs
+                               if run.name not in stored or stored[run.name] == run.record() or run.name in growths}}
         runs.write_json(path, {"spec": str(sweep.spec_path), "runs": merged})
     return growths
 
