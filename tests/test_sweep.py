@@ -307,16 +307,20 @@ updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
     assert not (exp / sweeps.experiment.MOVES_FILE).exists() and not (exp / ".growth-staging").exists()
     assert json.loads((exp / "sweep.json").read_text())["runs"]["minigrid-dr"]["step_budget"] == 800
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 1
-    # ×1.5 more (1200 / 18 s): the run, at 1200 steps, is past the new half (600) and holds no copy there
+    # ×1.5 more (1200 / 18 s): the run (at update 12) is past the new stops at 600 steps and 9 s with no copy there,
+    # so it goes back to its latest copy before both (update 4, 400 steps, now earlier/steps-400) and trains again
     spec.write_text(spec.read_text().replace("step_budget = 800", "step_budget = 1200").replace('"12s"', '"18s"'))
-    code, out, err = run_cli("sweep", spec)
-    assert code == 1 and out == "" and "is already past steps-0.5 of its grown budget" in err
-    assert done(exp / "steps-0.5") == 4 and json.loads((exp / "sweep.json").read_text())["runs"]["minigrid-dr"][
-        "step_budget"] == 800  # nothing moved, nothing recorded
-    shrunk = spec.read_text().replace("step_budget = 1200", "step_budget = 400").replace('"18s"', '"12s"')
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert "trains again from its earlier/steps-400 copy" in err and f"sfl train --resume {exp}/runs/minigrid-dr " \
+        f"--step-budget 600 --time-budget 9s" in out
+    assert run_cli("sweep", spec)[0] == 0
+    assert {label: done(exp / label) for label in ("steps-0.5", "steps", "time-0.5", "time")} == {
+        "steps-0.5": 6, "steps": 12, "time-0.5": 9, "time": 18}
+    assert done(exp / "earlier" / "steps-400") == 4 and done(exp / "earlier" / "time-12s") == 12
+    shrunk = spec.read_text().replace("step_budget = 1200", "step_budget = 400")
     spec.write_text(shrunk)
     code, _, err = run_cli("sweep", spec)
-    assert code == 1 and "(step_budget: 800 -> 400)" in err and "only their budgets may grow" in err
+    assert code == 1 and "(step_budget: 1200 -> 400" in err and "only their budgets may grow" in err
 
 
 def test_a_run_that_finished_its_updates_cannot_grow_and_one_without_snapshots_goes_on_to_its_new_budget(
@@ -342,12 +346,18 @@ def test_snapshot_moves_finish_after_a_kill_part_way(tmp_path):
     for name in ("a", "b"):
         (tmp_path / name / "run").mkdir(parents=True)
         (tmp_path / name / "run" / "what").write_text(name)
-    (tmp_path / sweeps.experiment.MOVES_FILE).write_text(json.dumps([["a/run", "b/run"], ["b/run", "c/run"]]))
+    # and a rewound run: its directory staged, then replaced by a copy of a snapshot (b/run after the moves)
+    (tmp_path / "runs" / "run").mkdir(parents=True)
+    (tmp_path / "runs" / "run" / "what").write_text("ahead")
+    (tmp_path / sweeps.experiment.MOVES_FILE).write_text(json.dumps(
+        {"moves": [["a/run", "b/run"], ["b/run", "c/run"]], "rewinds": [["b/run", "runs/run"]]}))
     (tmp_path / ".growth-staging").mkdir()
     os.replace(tmp_path / "a" / "run", tmp_path / ".growth-staging" / "0")  # killed here
     sweeps.experiment._finish_moves(tmp_path)
     assert (tmp_path / "b" / "run" / "what").read_text() == "a" and (tmp_path / "c" / "run" / "what").read_text() == "b"
+    assert (tmp_path / "runs" / "run" / "what").read_text() == "a" and (tmp_path / "b" / "run" / "what").exists()
     assert not (tmp_path / "a" / "run").exists() and not (tmp_path / sweeps.experiment.MOVES_FILE).exists()
+    assert not (tmp_path / ".growth-staging").exists()
 
 
 def test_only_the_chosen_runs_grow(tmp_path, run_cli, fake_train):

@@ -51,8 +51,10 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
                 growths[run.name] = grown
     if write:
         moves = [(source, target) for grown in growths.values() for source, target in grown.moves]
-        if moves:
-            runs.write_json(sweep.out / MOVES_FILE, moves)
+        rewinds = [(grown.rewind[1], str(run_dir(Path("."), name))) for name, grown in growths.items()
+                   if grown.rewind is not None]
+        if moves or rewinds:
+            runs.write_json(sweep.out / MOVES_FILE, {"moves": moves, "rewinds": rewinds})
             _finish_moves(sweep.out)
         merged = {**stored, **{run.name: run.record() for run in sweep.runs
                                if run.name not in stored or stored[run.name] == run.record() or run.name in growths}}
@@ -69,10 +71,17 @@ class Growth:
     changes: tuple[str, ...]  # "step_budget: 10000000 -> 20000000"
     moves: tuple[tuple[str, str], ...]  # (snapshot directory, its new one), relative to EXP
     labels: frozenset[str]  # the run's snapshot directories after the moves
+    # When the run has passed a new stop it holds no copy at: the snapshot it goes back to, (where it is, where it
+    # will be), both relative to EXP; ("", "") to start again; None: it continues from where it is.
+    rewind: tuple[str, str] | None = None
 
     def describe(self) -> str:
         moved = ", ".join(f"{source.rsplit('/', 1)[0]} -> {target.rsplit('/', 1)[0]}" for source, target in self.moves)
-        return f"{self.name}: budgets grow ({'; '.join(self.changes)})" + (f"; snapshots {moved}" if moved else "")
+        text = f"{self.name}: budgets grow ({'; '.join(self.changes)})" + (f"; snapshots {moved}" if moved else "")
+        if self.rewind is not None:
+            text += ("; it is past a new stop without a copy there, and trains again from " +
+                     (f"its {self.rewind[1].rsplit('/', 1)[0]} copy" if self.rewind[0] else "the start"))
+        return text
 
 
 EARLIER = "earlier"  # EXP/earlier/KIND-AMOUNT/NAME: a snapshot that sits at no fraction of a grown budget
@@ -81,8 +90,7 @@ MOVES_FILE = ".growth-moves.json"  # the snapshot moves of a growth under way: f
 
 def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
     """The growth of a stored run (`old`, its sweep.json record) to `run`, or None when that is not a growth
-    (anything else changed, a budget shrank or was added or removed). SflError when the run cannot grow so:
-    it finished its updates, or it is past a new snapshot fraction it holds no copy at."""
+    (anything else changed, a budget shrank or was added or removed). SflError when it finished its updates."""
     new = run.record()
     if any(old.get(key) != new.get(key) for key in {*old, *new} - {"step_budget", "time_budget"}):
         return None
@@ -114,33 +122,61 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
             labels.add(target)
         if target != label:
             moves.append((f"{label}/{run.name}", f"{target}/{run.name}"))
-    for label, kind, fraction in run.stops():
-        if label not in labels and spent[kind] >= fraction * amount(new, kind) * (1 - 1e-9):
-            raise SflError(
-                f"run {run.name} of {out} is already past {label} of its grown budget ({'; '.join(changes)}) and holds "
-                f"no copy there: grow each budget by a factor that puts its snapshots on the fractions (x2 or x4 for "
-                f"snapshots = [0.25, 0.5, 1]), or give another --out")
-    return Growth(run.name, tuple(changes), tuple(moves), frozenset(labels))
+    # A new stop the run has passed where it holds no copy: it goes back to its latest snapshot before every such
+    # stop (or to the start) and trains again from there. Training is deterministic by seed, resumed or not, so
+    # it retraces the same updates, and the copies it keeps are points of the same run.
+    passed = [(kind, fraction * amount(new, kind)) for label, kind, fraction in run.stops()
+              if label not in labels and spent[kind] >= fraction * amount(new, kind) * (1 - 1e-9)]
+    rewind = None
+    if passed:
+        before = []
+        for label in snapshot_labels(old):
+            path = snapshot_path(out, label, run.name)
+            if (path / runs.STATUS).exists():
+                copy = runs.read_json(path / runs.STATUS)
+                at = {"steps": copy.get("total_env_steps", 0), "time": copy.get("wall_seconds", 0.0)}
+                if all(at[kind] < stop * (1 - 1e-9) for kind, stop in passed):
+                    moved = dict(moves).get(f"{label}/{run.name}", f"{label}/{run.name}")
+                    before.append((copy.get("updates_done", 0), f"{label}/{run.name}", moved))
+        rewind = max(before)[1:] if before else ("", "")
+    return Growth(run.name, tuple(changes), tuple(moves), frozenset(labels), rewind)
 
 
 def _finish_moves(out: Path) -> None:
-    """Carries out the snapshot moves of MOVES_FILE (each step a rename, repeatable after a kill): every source
-    goes to a staging name first, so that a move into a directory another move empties cannot collide."""
-    journal = Path(out) / MOVES_FILE
+    """Carries out the snapshot moves and run rewinds of MOVES_FILE, repeatable after a kill at any point. Every
+    move's source goes to a staging name first, so that a move into a directory another move empties cannot
+    collide; a rewound run's directory is staged, then replaced by a copy of its snapshot (none: it starts again)."""
+    out = Path(out)
+    journal, staging = out / MOVES_FILE, out / ".growth-staging"
     if not journal.exists():
+        shutil.rmtree(staging, ignore_errors=True)  # left by a kill after the journal went
         return
-    moves = runs.read_json(journal)
-    staged = lambda index: Path(out) / ".growth-staging" / str(index)
+    plan = runs.read_json(journal)
+    moves, rewinds = plan["moves"], plan["rewinds"]
+    staged = lambda index: staging / str(index)
     for index, (source, _) in enumerate(moves):
-        if (Path(out) / source).exists() and not staged(index).exists():
-            staged(index).parent.mkdir(parents=True, exist_ok=True)
-            os.replace(Path(out) / source, staged(index))
+        if (out / source).exists() and not staged(index).exists():
+            staging.mkdir(parents=True, exist_ok=True)
+            os.replace(out / source, staged(index))
     for index, (_, target) in enumerate(moves):
         if staged(index).exists():
-            (Path(out) / target).parent.mkdir(parents=True, exist_ok=True)
-            os.replace(staged(index), Path(out) / target)
-    shutil.rmtree(Path(out) / ".growth-staging", ignore_errors=True)
+            (out / target).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(staged(index), out / target)
+    for index, (snapshot_dir, directory) in enumerate(rewinds):
+        old_run = staging / f"rewound-{index}"
+        if not old_run.exists():
+            staging.mkdir(parents=True, exist_ok=True)
+            if (out / directory).exists():
+                os.replace(out / directory, old_run)
+            else:
+                old_run.mkdir()
+        if snapshot_dir and not (out / directory).exists():
+            partial = (out / directory).with_name(f".{Path(directory).name}.partial")
+            shutil.rmtree(partial, ignore_errors=True)
+            shutil.copytree(out / snapshot_dir, partial, ignore=shutil.ignore_patterns(SNAPSHOT_FILE))
+            os.replace(partial, out / directory)
     journal.unlink()
+    shutil.rmtree(staging, ignore_errors=True)
 
 
 def stored_runs(out) -> dict[str, dict]:
@@ -174,20 +210,22 @@ def snapshot_path(out: Path, kind: str, name: str) -> Path:
     return Path(out) / kind / name
 
 
-def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None = None
-              ) -> tuple[list[str], str] | None:
+def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None = None,
+              rewind: tuple[str, str] | None = None) -> tuple[list[str], str] | None:
     """The `sfl train` arguments the run needs next (and why), or None when it is done. Acting, it first
     removes a run killed before its first checkpoint and takes the snapshot of a budget just reached
     (`snapshots`); with act=False it only says what it would do. `held`: the snapshot directories the run
-    will hold (a growth not yet carried out, `Growth.labels`) instead of those it holds."""
+    will hold (a growth not yet carried out, `Growth.labels`) instead of those it holds, and `rewind` the
+    snapshot it will go back to (`Growth.rewind`)."""
     directory = run_dir(out, run)
-    if not (directory / runs.CONFIG).exists():
+    state = directory if rewind is None else out / rewind[0] if rewind[0] else out / ".none"
+    if not (state / runs.CONFIG).exists():
         return run.train_args(directory), "start"
-    if not (directory / runs.CHECKPOINT).exists():  # killed before its first checkpoint: nothing to keep
+    if not (state / runs.CHECKPOINT).exists():  # killed before its first checkpoint: nothing to keep
         if act:
             shutil.rmtree(directory)
         return run.train_args(directory), "start again (killed before its first checkpoint)"
-    status = runs.read_json(directory / runs.STATUS) if (directory / runs.STATUS).exists() else {}
+    status = runs.read_json(state / runs.STATUS) if (state / runs.STATUS).exists() else {}
     reason = stopped_by(status)
     if reason is None:
         return ["train", "--resume", str(directory)], f"resume ({status.get('state', 'killed')})"
@@ -243,7 +281,8 @@ def plan(sweep: Sweep, chosen: list[Run] | None = None, growths: dict[str, Growt
     """[(run, its next `sfl train` arguments and why, or None when done)] of `chosen` (default all), writing
     nothing; `growths` (`record`'s) as if carried out."""
     growths = growths or {}
-    return [(run, next_step(run, sweep.out, act=False, held=growths[run.name].labels if run.name in growths else None))
+    return [(run, next_step(run, sweep.out, act=False, held=growths[run.name].labels if run.name in growths else None,
+                            rewind=growths[run.name].rewind if run.name in growths else None))
             for run in (sweep.runs if chosen is None else chosen)]
 
 
