@@ -166,6 +166,8 @@ def test_difficulty_table_by_hand(tmp_path):
             {"run": f"out/steps/{group}-dr", "cvar": {"10": {"value": dr_cvar, "ci": [dr_cvar - 0.1, dr_cvar + 0.1]}},
              "mean_success": {"value": 0.0, "ci": None}}]})
     write(tmp_path / "laptop-other-60walls-steps", "distribution.json", {"unsolvable_fraction": 0.5})  # another env
+    write(tmp_path / "laptop-toy-60walls-steps", "train-steps-toy-60walls-dr.json", {"step_budget": 20000000})
+    write(tmp_path / "laptop-toy-60walls-time", "train-time-toy-60walls-dr.json", {"time_budget": "40m"})
     assert tables.make("laptop-toy/difficulty", tmp_path).splitlines()[2:] == [
-        "| 25walls | 0.010 | 0.040 | -0.100 [-0.200, +0.000] | — | +0.000 | — |",
-        "| 60walls | 0.150 | 0.040 | +0.200 [+0.100, +0.300] | — | +0.000 | — |"]
+        "| 25walls | —, — | 0.010 | 0.040 | -0.100 [-0.200, +0.000] | — | +0.000 | — |",
+        "| 60walls | 20 M, 40m | 0.150 | 0.040 | +0.200 [+0.100, +0.300] | — | +0.000 | — |"]

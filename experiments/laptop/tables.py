@@ -270,8 +270,9 @@ def claims(directory: Path) -> str:
 
 def difficulty(directory: Path) -> str:
     """The difficulty axis of one env (`laptop-ENV/difficulty`): a row per level distribution it trained on
-    (each group `laptop-ENV-DISTRIBUTION-*`), its unsolvable share, DR's last probe learnability, and SFL − DR
-    at CVaR@10 % and at the mean success at the whole step and time budgets, with 95 % intervals."""
+    (each group `laptop-ENV-DISTRIBUTION-*`), its step and time budgets (DR's), its unsolvable share, DR's last
+    probe learnability, and SFL − DR at CVaR@10 % and at the mean success at the whole step and time budgets,
+    with 95 % intervals."""
     env = directory.name.removeprefix("laptop-")
     rows = []
     for steps in sorted(directory.parent.glob(f"laptop-{env}-*-steps")):
@@ -279,7 +280,12 @@ def difficulty(directory: Path) -> str:
         if not (steps / "data" / "distribution.json").exists():
             continue
         drawn = _load(steps, "distribution.json")
-        cells = [group.removeprefix(f"{env}-"), f"{drawn['unsolvable_fraction']:.3f}",
+        budget = []
+        for table, key in (("steps", "step_budget"), ("time", "time_budget")):
+            copy = directory.parent / f"laptop-{group}-{table}" / "data" / f"train-{table}-{group}-dr.json"
+            value = json.loads(copy.read_text()).get(key) if copy.exists() else None
+            budget.append("—" if value is None else f"{value / 1e6:g} M" if table == "steps" else str(value))
+        cells = [group.removeprefix(f"{env}-"), ", ".join(budget), f"{drawn['unsolvable_fraction']:.3f}",
                  f"{_dr_curves(steps, group)['probe_learnability_mean']['mean'][-1]:.3f}"]
         for key in ("cvar10", "mean"):
             for table in ("steps", "time"):
@@ -289,7 +295,7 @@ def difficulty(directory: Path) -> str:
         rows.append(cells)
     if not rows:
         raise FileNotFoundError(f"no laptop-{env}-*-steps/data/distribution.json under {directory.parent}")
-    return _table(["distribution", "unsolvable draws", "DR probe learnability (last)", "SFL − DR CVaR@10%, steps",
+    return _table(["distribution", "budgets (steps, time)", "unsolvable draws", "DR probe learnability (last)", "SFL − DR CVaR@10%, steps",
                    "time", "SFL − DR mean, steps", "time"], rows)
 
 
