@@ -282,8 +282,8 @@ def difficulty(directory: Path) -> str:
         drawn = _load(steps, "distribution.json")
         budget = []
         for table, key in (("steps", "step_budget"), ("time", "time_budget")):
-            copy = directory.parent / f"laptop-{group}-{table}" / "data" / f"train-{table}-{group}-dr.json"
-            value = json.loads(copy.read_text()).get(key) if copy.exists() else None
+            figures, copy = directory.parent / f"laptop-{group}-{table}", f"train-{table}-{group}-dr.json"
+            value = _load(figures, copy).get(key) if (figures / "data" / copy).exists() else None
             budget.append("—" if value is None else f"{value / 1e6:g} M" if table == "steps" else str(value))
         cells = [group.removeprefix(f"{env}-"), ", ".join(budget), f"{drawn['unsolvable_fraction']:.3f}",
                  f"{_dr_curves(steps, group)['probe_learnability_mean']['mean'][-1]:.3f}"]

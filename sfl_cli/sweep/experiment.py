@@ -12,7 +12,7 @@ from pathlib import Path
 
 from sfl_cli import runs
 from sfl_cli.errors import SflError
-from sfl_cli.sweep.spec import BUDGET_KINDS, SWEEP_FILE, Run, Sweep, snapshot_label
+from sfl_cli.sweep.spec import BUDGET_KINDS, SWEEP_FILE, Run, Sweep
 
 
 def run_dir(out: Path, run: Run | str) -> Path:
@@ -36,7 +36,7 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
     for data in stored.values():  # recorded before snapshots took fractions: true or false
         if isinstance(data.get("snapshots"), bool):
             data["snapshots"] = [1.0] if data["snapshots"] else []
-    growths = {}
+    growths, chosen_names = {}, None if chosen is None else {run.name for run in chosen}
     for run in sweep.runs:
         if run.name in stored and stored[run.name] != run.record():
             old, new = stored[run.name], run.record()
@@ -47,7 +47,7 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
                 raise SflError(f"{sweep.spec_path} changes run {run.name} of {sweep.out} ({'; '.join(changes)}); a "
                                f"sweep continues the runs it started as they are (only their budgets may grow): "
                                f"restore the spec, name the changed run differently, or give another --out")
-            if chosen is None or run.name in {run.name for run in chosen}:
+            if chosen_names is None or run.name in chosen_names:
                 growths[run.name] = grown
     if write:
         moves = [(source, target) for grown in growths.values() for source, target in grown.moves]
@@ -91,55 +91,57 @@ MOVES_FILE = ".growth-moves.json"  # the snapshot moves of a growth under way: f
 def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
     """The growth of a stored run (`old`, its sweep.json record) to `run`, or None when that is not a growth
     (anything else changed, a budget shrank or was added or removed). SflError when it finished its updates."""
-    new = run.record()
+    new, before = run.record(), Run.from_record(old)
     if any(old.get(key) != new.get(key) for key in {*old, *new} - {"step_budget", "time_budget"}):
         return None
-    amount = lambda record, kind: (record["step_budget"] if kind == "steps"
-                                   else runs.parse_duration(record["time_budget"] or ""))
     for kind in BUDGET_KINDS:
-        before, after = amount(old, kind), amount(new, kind)
-        if (before is None) != (after is None) or (before is not None and after < before):
+        was, grown = before.budget(kind), run.budget(kind)
+        if (was is None) != (grown is None) or (was is not None and grown < was):
             return None
     directory = run_dir(out, run)
     status = runs.read_json(directory / runs.STATUS) if (directory / runs.STATUS).exists() else {}
     if stopped_by(status) == "updates":
         raise SflError(f"run {run.name} of {out} finished its {status.get('updates_done')} updates before its budgets; "
                        f"larger budgets would not train it further: raise `updates` under another name or --out")
-    spent = {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
     same = lambda a, b: abs(a - b) <= 1e-9 * max(abs(a), abs(b))
-    moves, labels = [], set()
-    for label in snapshot_labels(old):
-        if not snapshot_path(out, label, run.name).exists():
+    moves, labels, copies = [], set(), []  # copies: (its status, where it is, where it will be)
+    for label, kind, fraction in before.stops():
+        path = snapshot_path(out, label, run.name)
+        if not path.exists():
             continue
-        kind = label.split("-")[0]
-        fraction = float(label.split("-")[1]) if "-" in label else 1.0
-        at = fraction * amount(old, kind)
+        at = fraction * before.budget(kind)
         target = next((new_label for new_label, new_kind, new_fraction in run.stops()
-                       if new_kind == kind and same(new_fraction * amount(new, kind), at)), None)
+                       if new_kind == kind and same(new_fraction * run.budget(kind), at)), None)
         if target is None:
             target = f"{EARLIER}/{kind}-{round(at)}" + ("s" if kind == "time" else "")
         else:
             labels.add(target)
         if target != label:
             moves.append((f"{label}/{run.name}", f"{target}/{run.name}"))
+        if (path / runs.STATUS).exists():
+            copies.append((runs.read_json(path / runs.STATUS), f"{label}/{run.name}", f"{target}/{run.name}"))
     # A new stop the run has passed where it holds no copy: it goes back to its latest snapshot before every such
     # stop (or to the start) and trains again from there. Training is deterministic by seed, resumed or not, so
     # it retraces the same updates, and the copies it keeps are points of the same run.
-    passed = [(kind, fraction * amount(new, kind)) for label, kind, fraction in run.stops()
-              if label not in labels and spent[kind] >= fraction * amount(new, kind) * (1 - 1e-9)]
+    spent = _spent(status)
+    passed = [(kind, fraction * run.budget(kind)) for label, kind, fraction in run.stops()
+              if label not in labels and _reached(spent[kind], fraction * run.budget(kind))]
     rewind = None
     if passed:
-        before = []
-        for label in snapshot_labels(old):
-            path = snapshot_path(out, label, run.name)
-            if (path / runs.STATUS).exists():
-                copy = runs.read_json(path / runs.STATUS)
-                at = {"steps": copy.get("total_env_steps", 0), "time": copy.get("wall_seconds", 0.0)}
-                if all(at[kind] < stop * (1 - 1e-9) for kind, stop in passed):
-                    moved = dict(moves).get(f"{label}/{run.name}", f"{label}/{run.name}")
-                    before.append((copy.get("updates_done", 0), f"{label}/{run.name}", moved))
-        rewind = max(before)[1:] if before else ("", "")
+        earlier = [(copy.get("updates_done", 0), where, moved) for copy, where, moved in copies
+                   if not any(_reached(_spent(copy)[kind], stop) for kind, stop in passed)]
+        rewind = max(earlier)[1:] if earlier else ("", "")
     return Growth(run.name, tuple(changes), tuple(moves), frozenset(labels), rewind)
+
+
+def _spent(status: dict) -> dict[str, float]:
+    """What a run (its status.json) has spent of each budget kind: total env steps, training wall seconds."""
+    return {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
+
+
+def _reached(spent: float, amount: float) -> bool:
+    """Whether `spent` has reached a budget of `amount` (up to rounding: a budget stop is at or past it)."""
+    return spent >= amount * (1 - 1e-9)
 
 
 def _finish_moves(out: Path) -> None:
@@ -198,12 +200,8 @@ def stopped_by(status: dict) -> str | None:
 
 
 def snapshot_labels(record: dict) -> list[str]:
-    """The snapshot directories a stored run (sweep.json's record) may have, in stop order; runs recorded
-    before fractions existed stored snapshots as true or false."""
-    fractions = record.get("snapshots")
-    fractions = (1.0,) if fractions is True else tuple(fractions or ())
-    kinds = [kind for kind, key in zip(BUDGET_KINDS, ("step_budget", "time_budget")) if record.get(key)]
-    return [snapshot_label(kind, fraction) for kind in kinds for fraction in fractions]
+    """The snapshot directories a stored run (sweep.json's record) may have, in stop order."""
+    return [label for label, _, _ in Run.from_record(record).stops()]
 
 
 def snapshot_path(out: Path, kind: str, name: str) -> Path:
@@ -218,8 +216,8 @@ def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None
     will hold (a growth not yet carried out, `Growth.labels`) instead of those it holds, and `rewind` the
     snapshot it will go back to (`Growth.rewind`)."""
     directory = run_dir(out, run)
-    state = directory if rewind is None else out / rewind[0] if rewind[0] else out / ".none"
-    if not (state / runs.CONFIG).exists():
+    state = directory if rewind is None else out / rewind[0] if rewind[0] else None  # None: it starts again
+    if state is None or not (state / runs.CONFIG).exists():
         return run.train_args(directory), "start"
     if not (state / runs.CHECKPOINT).exists():  # killed before its first checkpoint: nothing to keep
         if act:
@@ -231,10 +229,9 @@ def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None
         return ["train", "--resume", str(directory)], f"resume ({status.get('state', 'killed')})"
     # Each stop is given to `sfl train` as a budget, so the run stops at every one: the stops it has met are
     # those whose budget its status has reached (all of them once it has finished its updates).
-    spent = {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
-    whole = {"steps": run.step_budget, "time": runs.parse_duration(run.time_budget or "")}
+    spent = _spent(status)
     if not run.snapshots:  # done at the first budget it reaches; one it has not (grown budgets): on to them
-        if reason == "updates" or any(spent[kind] >= whole[kind] * (1 - 1e-9) for kind in run.kinds()):
+        if reason == "updates" or any(_reached(spent[kind], run.budget(kind)) for kind in run.kinds()):
             return None
         return ["train", "--resume", str(directory), *run.budget_args(1, 1)], "resume to its grown budgets"
     pending: dict[str, float] = {}
@@ -242,7 +239,7 @@ def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None
     for label, kind, fraction in run.stops():
         if (label in held) if held is not None else snapshot_path(out, label, run.name).exists():
             continue
-        if reason == "updates" or spent[kind] >= fraction * whole[kind] * (1 - 1e-9):
+        if reason == "updates" or _reached(spent[kind], fraction * run.budget(kind)):
             if act:
                 snapshot(directory, snapshot_path(out, label, run.name))
         elif kind not in pending:
@@ -280,10 +277,12 @@ def plan(sweep: Sweep, chosen: list[Run] | None = None, growths: dict[str, Growt
          ) -> list[tuple[Run, tuple[list[str], str] | None]]:
     """[(run, its next `sfl train` arguments and why, or None when done)] of `chosen` (default all), writing
     nothing; `growths` (`record`'s) as if carried out."""
-    growths = growths or {}
-    return [(run, next_step(run, sweep.out, act=False, held=growths[run.name].labels if run.name in growths else None,
-                            rewind=growths[run.name].rewind if run.name in growths else None))
-            for run in (sweep.runs if chosen is None else chosen)]
+    steps = []
+    for run in sweep.runs if chosen is None else chosen:
+        grown = (growths or {}).get(run.name)
+        steps.append((run, next_step(run, sweep.out, act=False, held=grown and grown.labels,
+                                     rewind=grown and grown.rewind)))
+    return steps
 
 
 @contextlib.contextmanager

@@ -55,6 +55,20 @@ class Run:
         data["snapshots"] = list(self.snapshots)
         return data
 
+    @classmethod
+    def from_record(cls, data: dict) -> "Run":
+        """The run a sweep.json record describes (`record`'s inverse); runs recorded before snapshots took
+        fractions stored them as true or false."""
+        snapshots = data.get("snapshots")
+        snapshots = (1.0,) if snapshots is True else tuple(snapshots or ())
+        fields = {field.name for field in dataclasses.fields(cls)}
+        return cls(**{**{key: value for key, value in data.items() if key in fields},
+                      "sets": tuple((data.get("sets") or {}).items()), "snapshots": snapshots})
+
+    def budget(self, kind: str) -> float | None:
+        """The whole of a budget kind: env steps ("steps") or seconds ("time"); None when the run has none."""
+        return self.step_budget if kind == "steps" else runs.parse_duration(self.time_budget or "")
+
     def kinds(self) -> tuple[str, ...]:
         """The budgets the run has, as snapshot directories: "steps", "time"."""
         return tuple(kind for kind, budget in zip(BUDGET_KINDS, (self.step_budget, self.time_budget)) if budget)
@@ -71,7 +85,7 @@ class Run:
             args += ["--step-budget", str(round(self.step_budget * step_fraction))]
         if self.time_budget and time_fraction is not None:
             args += ["--time-budget", self.time_budget if time_fraction == 1 else
-                     f"{runs.parse_duration(self.time_budget) * time_fraction:g}s"]
+                     f"{self.budget('time') * time_fraction:g}s"]
         return args
 
     def train_args(self, run_dir) -> list[str]:
