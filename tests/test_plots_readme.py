@@ -13,6 +13,7 @@ from script_support import ROOT, load_script
 
 README = ROOT / "plots" / "README.md"
 tables = load_script("experiments/laptop/tables.py", "laptop_tables")
+training_state = load_script("experiments/laptop/state.py", "laptop_state")
 
 
 # The tables plots/README.md shows of each group whose pipeline has finished (its time table's report.json).
@@ -102,10 +103,13 @@ def test_budget_table_and_figure_by_hand(tmp_path):
 def test_the_quick_pipeline_runs_end_to_end(tmp_path):
     """experiments/laptop/run.sh --quick: every step, and a table of each kind made from what it wrote."""
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    result = subprocess.run(["bash", str(ROOT / "experiments" / "laptop" / "run.sh"), "--quick", "--out", str(tmp_path)],
-                            cwd=ROOT, env=env, capture_output=True, text=True)
+    out, state = tmp_path / "out", tmp_path / "state"
+    pipeline = lambda out: subprocess.run(
+        ["bash", str(ROOT / "experiments" / "laptop" / "run.sh"), "--quick", "--out", str(out), "--state", str(state),
+         "--plots", str(plots)], cwd=ROOT, env=env, capture_output=True, text=True)
+    plots = out / "plots"
+    result = pipeline(out)
     assert result.returncode == 0, result.stderr[-3000:]
-    plots = tmp_path / "plots"
     group = "jaxnav-fill0.3"
     for table in ("steps", "time"):
         figures = plots / f"laptop-{group}-{table}"
@@ -123,12 +127,27 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
                 status = json.loads((figures / "data" / f"train-{label}-{group}-{name}.json").read_text())
                 assert len(status["snapshot"]["load_average"]) == 3
     half = json.loads((plots / f"laptop-{group}-steps" / "data" / f"train-steps-0.5-{group}-dr.json").read_text())
-    status = json.loads((tmp_path / "steps" / f"{group}-dr" / "status.json").read_text())
+    status = json.loads((out / "steps" / f"{group}-dr" / "status.json").read_text())
     assert status["total_env_steps"] >= 300_000 > half["total_env_steps"] >= 150_000  # the quick step budget
     assert tables.make(f"laptop-{group}-steps/distribution", plots).count("\n") == 3
     assert tables.make(f"laptop-{group}-steps/score-analysis", plots).startswith("| score |")
     assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000
     assert "jaxnav-fill0.3 wall" in (plots / "laptop-cpu-time.log").read_text()
+    # The training state: every run and snapshot, only the runs' checkpoints. On a new experiment directory (a
+    # new clone) the pipeline trains nothing again, and evaluates the restored snapshots.
+    for name in ("sfl", "dr", "plr"):
+        assert (state / "runs" / f"{group}-{name}" / "checkpoint.msgpack").exists()
+        for label in ("steps-0.5", "steps", "time-0.5", "time"):
+            assert (state / label / f"{group}-{name}" / "params" / "seed-2.msgpack").exists()
+    checkpoints = list(state.glob("*/*/checkpoint.msgpack"))
+    assert checkpoints and {path.parts[-3] for path in checkpoints} == {"runs"}
+    (plots / f"laptop-{group}-time" / "data" / "report.json").unlink()
+    again = tmp_path / "again"
+    result = pipeline(again)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "run directories restored" in result.stderr and not (again / "logs").exists()  # no `sfl train` ran
+    page = json.loads((plots / f"laptop-{group}-time" / "data" / "report.json").read_text())
+    assert [run["method"] for run in page["runs"]] == ["sfl", "dr", "plr"]
 
 
 def test_claims_table_by_hand(tmp_path):
@@ -171,3 +190,46 @@ def test_difficulty_table_by_hand(tmp_path):
     assert tables.make("laptop-toy/difficulty", tmp_path).splitlines()[2:] == [
         "| 25walls | —, — | 0.010 | 0.040 | -0.100 [-0.200, +0.000] | — | +0.000 | — |",
         "| 60walls | 20 M, 40m | 0.150 | 0.040 | +0.200 [+0.100, +0.300] | — | +0.000 | — |"]
+
+
+def _files(root: Path) -> dict[str, str]:
+    return {path.relative_to(root).as_posix(): path.read_text() for path in sorted(root.rglob("*")) if path.is_file()}
+
+
+def test_training_state_saves_a_group_and_restores_what_a_new_experiment_lacks(tmp_path):
+    """state.py: a group's runs and snapshots, the run's checkpoint but no snapshot's, no lock, no partial copy,
+    nothing of another group or of the caches; a directory a grown budget moved leaves the state; restoring
+    fills a new experiment directory and never replaces what it holds."""
+    out, state = tmp_path / "out", tmp_path / "state"
+    for relative, text in {
+            "sweep.json": "{}", "runs/g-dr/checkpoint.msgpack": "c", "runs/g-dr/params/seed-0.msgpack": "p",
+            "runs/g-dr/train.lock": "lock", "steps-0.25/g-dr/checkpoint.msgpack": "c1",
+            "steps-0.25/g-dr/params/seed-0.msgpack": "p1", "steps-0.25/g-dr/eval/levels.parquet": "e",
+            "steps/.g-dr.partial/status.json": "copying", "results/g-score-analysis-plr/analysis.json": "r",
+            "results/steps-g-cvar/levels.parquet": "cvar", "runs/h-dr/checkpoint.msgpack": "h",
+            "jax-cache/program": "j", "logs/g-dr.log": "log", "levels/g-draws.parquet": "d"}.items():
+        (out / relative).parent.mkdir(parents=True, exist_ok=True)
+        (out / relative).write_text(text)
+    training_state.save(out, state, "h")
+    assert training_state.save(out, state, "g") == ["results/g-score-analysis-plr", "runs/g-dr", "steps-0.25/g-dr"]
+    assert _files(state) == {
+        "results/g-score-analysis-plr/analysis.json": "r", "runs/g-dr/checkpoint.msgpack": "c",
+        "runs/g-dr/params/seed-0.msgpack": "p", "runs/h-dr/checkpoint.msgpack": "h",
+        "steps-0.25/g-dr/eval/levels.parquet": "e", "steps-0.25/g-dr/params/seed-0.msgpack": "p1", "sweep.json": "{}"}
+    # the budget grew: the quarter copy moved to earlier/, and the run went on
+    (out / "earlier" / "steps-100").mkdir(parents=True)
+    os.replace(out / "steps-0.25" / "g-dr", out / "earlier" / "steps-100" / "g-dr")
+    (out / "runs" / "g-dr" / "checkpoint.msgpack").write_text("c2")
+    training_state.save(out, state, "g")
+    assert "steps-0.25/g-dr/params/seed-0.msgpack" not in _files(state)
+    assert _files(state)["earlier/steps-100/g-dr/params/seed-0.msgpack"] == "p1"
+    assert _files(state)["runs/g-dr/checkpoint.msgpack"] == "c2" and _files(state)["runs/h-dr/checkpoint.msgpack"] == "h"
+    # a new experiment directory that already holds a newer g-dr
+    fresh = tmp_path / "fresh"
+    (fresh / "runs" / "g-dr").mkdir(parents=True)
+    (fresh / "runs" / "g-dr" / "checkpoint.msgpack").write_text("newer")
+    assert training_state.restore(state, fresh) == [
+        "earlier/steps-100/g-dr", "results/g-score-analysis-plr", "runs/h-dr"]
+    assert _files(fresh) == {**{name: text for name, text in _files(state).items() if not name.startswith("runs/g-dr/")},
+                             "runs/g-dr/checkpoint.msgpack": "newer"}
+    assert training_state.restore(tmp_path / "no-state", fresh) == []

@@ -23,17 +23,21 @@
 # and PLOTS/laptop-GROUP-budgets.png (SFL − DR and SFL − PLR at CVaR@10 % and the mean, by budget).
 # Every output is skipped when it exists, so the pipeline runs in parts, on different days: commit PLOTS
 # after each group (--commit does: one commit per finished step), and a rerun continues where it stopped (a
-# killed training run is resumed by `sfl sweep`; its run directories live in OUT, which is not committed).
+# killed training run is resumed by `sfl sweep`). The runs live in OUT, which is not committed; after each run
+# and when stopped (SIGTERM), their directories and snapshots, less the snapshots' checkpoints, are copied to
+# STATE (experiments/laptop/state, committed with --commit; experiments/laptop/state.py), and a new OUT (a new
+# clone, another machine) starts from them: the interrupted run resumes, the finished ones are not trained again.
 # Each group's CPU time (user + system, this script and its children) is appended to PLOTS/laptop-cpu-time.log.
 # Options: --quick, --only GROUP (repeatable), --commit, --out DIR (runs; default experiments/laptop/out, or
-# experiments/laptop/out-quick), --plots DIR (default plots/, or OUT/plots with --quick).
+# experiments/laptop/out-quick), --plots DIR (default plots/, or OUT/plots with --quick), --state DIR (default
+# experiments/laptop/state; none with --quick; --state '' trains from nothing but what OUT holds).
 #
 # Environment: install the README's locked versions first (requirements/lock-test.txt); this script warns
 # when the installed jax, jaxlib, flax, optax, numpy or pyarrow differ from the lock's.
 set -euo pipefail
 shopt -s inherit_errexit
 
-quick=0 out="" plots="" commit=0 only=()
+quick=0 out="" plots="" state=unset commit=0 only=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
@@ -41,6 +45,7 @@ while [ $# -gt 0 ]; do
     --commit) commit=1 ;;
     --out) out="$2"; shift ;;
     --plots) plots="$2"; shift ;;
+    --state) state="$2"; shift ;;
     -h|--help) awk 'NR > 1 && !/^#/ {exit} NR > 1 {sub(/^# ?/, ""); print}' "$0"; exit 0 ;;
     *) echo "run.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -53,11 +58,13 @@ if [ "$quick" = 1 ]; then
   spec="$here/sweep-quick.toml"; groups=(jaxnav-fill0.3)
   eval_levels=40; eval_episodes=4; draws=200
   analysis=(--per-bin 4 --collect-batch 40 --collect-steps 500 --max-batches 2 --copies 4 --steps 256)
+  [ "$state" != unset ] || state=""
 else
   out=${out:-experiments/laptop/out}; plots=${plots:-plots}
   spec="$here/sweep.toml"; groups=(minigrid-60walls jaxnav-fill0.6 minigrid-25walls jaxnav-fill0.3)
   eval_levels=1000; eval_episodes=10; draws=10000
   analysis=(--per-bin 50 --collect-batch 500 --collect-steps 2000 --max-batches 10 --copies 10 --steps 512)
+  [ "$state" != unset ] || state="$here/state"
 fi
 if [ ${#only[@]} -gt 0 ]; then
   for group in "${only[@]}"; do
@@ -109,6 +116,15 @@ commit_files() {
   local what=$1; shift
   git add -- "$@" > /dev/null 2>&1 || true
   git commit -q -m "laptop artifact: $what" -- "$plots" > /dev/null 2>&1 || true
+}
+
+# save_state GROUP: STATE's copy of the group's runs made what OUT holds (with --commit, committed).
+save_state() {
+  [ -n "$state" ] || return 0
+  "$python" "$here/state.py" save "$out" "$state" "$1"
+  [ "$commit" = 1 ] || return 0
+  git add -A -- "$state" > /dev/null 2>&1 || true
+  git commit -q -m "laptop artifact: $1's training state" -- "$state" > /dev/null 2>&1 || true
 }
 
 # names GROUP LABEL: the group's runs with a snapshot LABEL (steps, time-0.5, ...), GROUP-sfl first (the reference
@@ -182,9 +198,10 @@ group() {
   # The spec's budgets of the group's runs: when they have grown (docs/sweeps.md: the runs continue, their
   # snapshots move to the new fractions), every evaluation of the group is made again; the per-level results
   # stay cached in the snapshots that moved.
-  local stamp="$plots/laptop-$group-steps/data/budgets.json" budgets
-  budgets=$(sfl sweep "$spec" --out "$out" --only "name=$group-*" --dry-run --json | "$python" -c 'import json, sys
-print(json.dumps({row["name"]: [row["step_budget"], row["time_budget"]] for row in json.load(sys.stdin)["runs"]}, sort_keys=True))')
+  local stamp="$plots/laptop-$group-steps/data/budgets.json" listing budgets
+  listing=$(sfl sweep "$spec" --out "$out" --only "name=$group-*" --dry-run --json)
+  budgets=$("$python" -c 'import json, sys
+print(json.dumps({row["name"]: [row["step_budget"], row["time_budget"]] for row in json.loads(sys.argv[1])["runs"]}, sort_keys=True))' "$listing")
   if [ -s "$stamp" ] && [ "$(cat "$stamp")" != "$budgets" ]; then
     say "the budgets of $group changed ($(cat "$stamp") -> $budgets): its evaluations are made again"
     find "$plots/laptop-$group-steps/data" "$plots/laptop-$group-time/data" -name '*.json' ! -name distribution.json \
@@ -194,8 +211,13 @@ print(json.dumps({row["name"]: [row["step_budget"], row["time_budget"]] for row 
   echo "$budgets" > "$stamp"
   commit_files "$group's budgets" "$plots/laptop-$group-steps/data" "$plots/laptop-$group-time/data"
   if [ ! -s "$plots/laptop-$group-time/data/report.json" ]; then
-    say "train $group: sfl sweep $spec --only name=$group-* ($(cut -d' ' -f1-3 /proc/loadavg))"
-    sfl sweep "$spec" --out "$out" --only "name=$group-*" > /dev/null
+    local run
+    # One run at a time, in the spec's order, each saved to STATE when it stops.
+    for run in $("$python" -c 'import json, sys; print(" ".join(row["name"] for row in json.loads(sys.argv[1])["runs"]))' "$listing"); do
+      say "train $run: sfl sweep $spec --only name=$run ($(cut -d' ' -f1-3 /proc/loadavg))"
+      sfl sweep "$spec" --out "$out" --only "name=$run" > /dev/null
+      save_state "$group"
+    done
   fi
   score_analysis "$group"
   for table in steps time; do
@@ -207,6 +229,7 @@ print(json.dumps({row["name"]: [row["step_budget"], row["time_budget"]] for row 
 }
 
 mkdir -p "$out/levels" "$out/results" "$plots"
+[ -z "$state" ] || "$python" "$here/state.py" restore "$state" "$out"
 # JAX's persistent compilation cache: a resumed run, and every run after the first of a kind, loads its
 # programs instead of compiling them again (compilation is outside the ledger's wall time either way).
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
@@ -222,7 +245,7 @@ record_time() {
   commit_files "$current's CPU time" "$plots/laptop-cpu-time.log"
   current=""
 }
-trap 'record_time ", interrupted"' EXIT
+trap '[ -z "$current" ] || save_state "$current"; record_time ", interrupted"' EXIT
 trap 'exit 143' TERM INT
 for name in "${groups[@]}"; do
   say "group $name; results in $out, figures in $plots/laptop-$name-{steps,time}"
