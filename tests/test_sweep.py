@@ -376,3 +376,21 @@ updates = 20\nstep_budget = 300\n"""
     assert done(exp / "earlier" / "steps-300" / "minigrid-dr") == 3 and not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
     assert run_cli("sweep", spec)[0] == 0  # now the other one
     assert done(exp / "steps" / "minigrid-sfl") == 6
+
+
+def test_a_run_trained_with_another_configuration_than_its_spec_resolves_to_is_refused(tmp_path, run_cli, fake_train):
+    """A preset changed under a started run (the same spec, another ppo.ent_coef): the sweep names the setting and
+    refuses, rather than continuing the run with the configuration it started with."""
+    spec = write(tmp_path, GRID)
+    assert run_cli("sweep", spec)[0] == 0
+    run = next(run for run in sweeps.load(spec).runs if run.name == "minigrid-dr-s0")
+    config = run.config()
+    trained = tmp_path / "exp" / "runs" / run.name / "config.json"
+    trained.write_text(json.dumps({**config, "run": {"step_budget": 1}, "versions": {"jax": "0"}}))
+    assert run_cli("sweep", spec, "--dry-run")[0] == 0  # the same settings (budgets and versions are not the spec's)
+    config["ppo"]["ent_coef"] += 0.01
+    del config["network"]  # a section the run's config.json lacks: added later, not a change
+    trained.write_text(json.dumps(config))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 1 and out == "" and f"run minigrid-dr-s0 of {tmp_path / 'exp'} trained with another configuration" in err
+    assert f"(ppo.ent_coef: {config['ppo']['ent_coef']:.2f} -> {config['ppo']['ent_coef'] - 0.01}):" in err.replace("\n", "")

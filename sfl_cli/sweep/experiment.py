@@ -38,6 +38,12 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
             data["snapshots"] = [1.0] if data["snapshots"] else []
     growths, chosen_names = {}, None if chosen is None else {run.name for run in chosen}
     for run in sweep.runs:
+        trained = run_dir(sweep.out, run) / runs.CONFIG
+        changes = config_changes(runs.read_json(trained), run.config()) if trained.exists() else []
+        if changes:
+            raise SflError(f"run {run.name} of {sweep.out} trained with another configuration than its spec gives now "
+                           f"({'; '.join(changes)}): its preset (or a default) changed since it started, and a sweep "
+                           f"continues a run as it is; name the run differently, or give another --out")
         if run.name in stored and stored[run.name] != run.record():
             old, new = stored[run.name], run.record()
             changes = [f"{key}: {json.dumps(old.get(key))} -> {json.dumps(new.get(key))}"
@@ -60,6 +66,28 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
                                if run.name not in stored or stored[run.name] == run.record() or run.name in growths}}
         runs.write_json(path, {"spec": str(sweep.spec_path), "runs": merged})
     return growths
+
+
+# What a run's config.json may hold other than its spec: budgets and sessions (`run`, `history`), the packages and
+# device, trackers; its updates, which `sfl train --resume --updates` may extend (the spec's are checked apart).
+NOT_OF_THE_SPEC = ("run", "history", *runs.ENVIRONMENT, "trackers", "ppo.updates")
+
+
+def config_changes(trained: dict, resolved: dict) -> list[str]:
+    """'key: trained -> resolved' for each setting both hold that differs (a key the run's config.json lacks
+    was added after the run started, with the behaviour it had then)."""
+    def flat(config: dict, prefix: str = "") -> dict:
+        items = {}
+        for key, value in config.items():
+            dotted = f"{prefix}{key}"
+            if dotted in NOT_OF_THE_SPEC:
+                continue
+            items.update(flat(value, f"{dotted}.") if isinstance(value, dict) else {dotted: value})
+        return items
+
+    trained, resolved = flat(trained), flat(resolved)
+    return [f"{key}: {json.dumps(trained[key])} -> {json.dumps(resolved[key])}"
+            for key in sorted(trained.keys() & resolved.keys()) if trained[key] != resolved[key]]
 
 
 @dataclasses.dataclass(frozen=True)

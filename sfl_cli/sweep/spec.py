@@ -88,6 +88,15 @@ class Run:
                      f"{self.budget('time') * time_fraction:g}s"]
         return args
 
+    def config(self) -> dict:
+        """The configuration `sfl train` resolves for this run: its preset, then its score, updates and --sets."""
+        overrides = {**dict(self.sets), "seeds": str(self.seeds), "seed": str(self.seed)}
+        if self.updates is not None:
+            overrides["ppo.updates"] = str(self.updates)
+        if self.score is not None:
+            overrides[configuration.score_key(self.method)] = self.score
+        return configuration.resolve(self.env, self.method, self.preset, None, overrides)
+
     def train_args(self, run_dir) -> list[str]:
         """`sfl train` arguments that start this run in `run_dir` (with snapshots, to its first stops)."""
         args = ["train", "--env", self.env, "--method", self.method, "--preset", self.preset,
@@ -334,14 +343,13 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
         if run.snapshots and not run.kinds():
             raise where.error(f"snapshots = true copies a run at each of its budgets; run {run.name} has none "
                               "(give step_budget or time_budget)", "snapshots")
-        overrides = {**dict(run.sets), "seeds": str(run.seeds), "seed": str(run.seed)}
         if run.score is not None:
             try:
-                overrides[configuration.score_key(run.method)] = run.score
+                configuration.score_key(run.method)
             except SflError as error:
                 raise where.error(f"run {run.name}: {error}", "score") from None
         try:
-            configuration.resolve(run.env, run.method, run.preset, None, overrides)
+            run.config()
         except SflError as error:
             key = next((k for k, _ in run.sets if k in str(error)), None)
             raise where.error(f"run {run.name}: {error}", (key, key.split(".")[-1]) if key else "grid") from None
