@@ -125,11 +125,12 @@ def stopped_by(status: dict) -> str:
         return state
     if state != "stopped":
         return "unfinished" if state is not None else "unknown"
+    met = status.get("budgets_met") or []  # the budgets the stop met at the update boundary nearest them
     step_budget, total = status.get("step_budget"), status.get("total_env_steps")
-    if step_budget is not None and total is not None and total >= step_budget:
+    if step_budget is not None and ("steps" in met or total is not None and total >= step_budget):
         return "step budget"
     time_budget = parse_duration(status.get("time_budget") or "")
-    if time_budget is not None and (status.get("wall_seconds") or 0) >= time_budget:
+    if time_budget is not None and ("time" in met or (status.get("wall_seconds") or 0) >= time_budget):
         return "time budget"
     return "stopped"
 

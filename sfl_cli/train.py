@@ -434,11 +434,38 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
               "devices": [str(device) for device in jax.devices()], "sharding": distributed.sharding_mode(config)}
     tracking = trackers.open_runs(config.get("trackers") if distributed.is_writer() else None, config, run_dir, seeds)
 
-    def save(state_name: str):
+    # A budget stops the run at the update boundary nearest it: the coming update's env steps and seconds (its
+    # refresh, test set and probe included, as last measured) decide whether it is made, so that a long update
+    # (SFL's refresh: a minute, or most of a step budget) takes the run no further past a budget, on average,
+    # than it leaves it short of one. status.json's `budgets_met` names the budgets a stop met (reached, or
+    # nearer than the next boundary); a resume with the same budget keeps it met.
+    previous = runs.read_json(run_dir / runs.STATUS) if resume and (run_dir / runs.STATUS).exists() else {}
+    budgets = {"steps": ("step_budget", step_budget), "time": ("time_budget", config["run"]["time_budget"] or None)}
+    met_before = {kind for kind in previous.get("budgets_met") or [] if kind in budgets
+                  and budgets[kind][1] is not None and previous.get(budgets[kind][0]) == budgets[kind][1]}
+    last = {"time_refresh": 0.0, "time_update": 0.0, "time_eval": 0.0, "time_probe": 0.0, "eval": 0, "probe": 0}
+
+    def budgets_met() -> list[str]:
+        refresh = bool(every) and update % every == 0
+        evaluating = bool(eval_every) and trainer.test_set is not None and (update + 1) % eval_every == 0
+        probing = bool(probe_every) and (update + 1) % probe_every == 0
+        coming_steps = (steps + refresh * trainer.curriculum.scoring_env_steps + evaluating * last["eval"]
+                        + probing * last["probe"])
+        coming_seconds = (last["time_update"] + refresh * last["time_refresh"] + evaluating * last["time_eval"]
+                          + probing * last["time_probe"])
+        met = set(met_before)
+        if step_budget is not None and ledger.largest()["total_env_steps"] + coming_steps / 2 >= step_budget:
+            met.add("steps")
+        if budget is not None and ledger.wall_seconds + coming_seconds / 2 >= budget:
+            met.add("time")
+        return sorted(met)
+
+    def save(state_name: str, met: list[str] | None = None):
         ledger.tick()
         status.update(updates_done=update, state=state_name, **ledger.largest(),
                       elapsed_seconds=ledger.wall_seconds + ledger.compile_seconds,
-                      time_budget=config["run"]["time_budget"] or None, step_budget=step_budget)
+                      time_budget=config["run"]["time_budget"] or None, step_budget=step_budget,
+                      budgets_met=met or [])
         host_states = distributed.to_host(states)  # every host takes part; host 0 writes
         if not distributed.is_writer():
             return
@@ -451,11 +478,8 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
             runs.save_params(run_dir, seed, jax.tree.map(lambda x: x[index], host_states.train_state.params))
         runs.write_json(run_dir / runs.STATUS, status)
 
-    def out_of_time() -> bool:
-        return budget is not None and ledger.wall_seconds >= budget
-
     def out_of_budget() -> bool:
-        return out_of_time() or (step_budget is not None and ledger.largest()["total_env_steps"] >= step_budget)
+        return bool(budgets_met())
 
     def interrupted() -> bool:
         return distributed.any_host(stopper.signal is not None)
@@ -467,11 +491,11 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
         if every and update % every == 0:
             tick = time.perf_counter()
             states = jax.block_until_ready(trainer.refresh(states))
-            timings["time_refresh"] = time.perf_counter() - tick
+            timings["time_refresh"] = last["time_refresh"] = time.perf_counter() - tick
             ledger.scoring_env_steps += trainer.curriculum.scoring_env_steps
         tick = time.perf_counter()
         states, metrics = jax.block_until_ready(trainer.update(states))
-        timings["time_update"] = time.perf_counter() - tick
+        timings["time_update"] = last["time_update"] = time.perf_counter() - tick
         ledger.train_env_steps += steps
         metrics = distributed.to_host(metrics)
         test = None
@@ -479,13 +503,15 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
             tick = time.perf_counter()
             test, test_return, test_steps = distributed.to_host(trainer.evaluate_test_set(states, seed_array))
             ledger.eval_env_steps += np.asarray(test_steps, np.int64)
-            timings["time_eval"] = time.perf_counter() - tick
+            timings["time_eval"] = last["time_eval"] = time.perf_counter() - tick
+            last["eval"] = int(np.max(test_steps))
         if probe_every and (update + 1) % probe_every == 0:
             tick = time.perf_counter()
             probed, probe_steps = distributed.to_host(trainer.probe(states, seed_array, jnp.int32(update)))
             metrics = {**metrics, **probed}
             ledger.eval_env_steps += np.asarray(probe_steps, np.int64)
-            timings["time_probe"] = time.perf_counter() - tick
+            timings["time_probe"] = last["time_probe"] = time.perf_counter() - tick
+            last["probe"] = int(np.max(probe_steps))
         ledger.tick()
         for index, seed in enumerate(seeds):
             row = {"update": update, "seed": seed, "env_steps": ledger.train_env_steps, **ledger.counters(index),
@@ -507,20 +533,22 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
         stop = distributed.agree(out_of_budget()) or interrupted()
         if update % checkpoint_every == 0 and update < total and not stop:
             save("running")
-    finished, budget_spent = update >= total, distributed.agree(out_of_budget())
+    met = budgets_met()
+    finished, budget_spent = update >= total, distributed.agree(bool(met))
     if finished:
-        state = "finished"
+        state, met = "finished", []
     elif budget_spent:
         state = "stopped"
-        spent = (f"{ledger.wall_seconds:.0f} s of training wall time" if out_of_time()
+        spent = (f"{ledger.wall_seconds:.0f} s of training wall time" if "time" in met
                  else f"{ledger.largest()['total_env_steps']:,} env steps")
-        log(f"budget reached ({spent}) after {update} of {total} updates; continue with --resume")
+        log(f"budget reached ({spent}, the update boundary nearest it) after {update} of {total} updates; "
+            f"continue with --resume")
     else:
         state = "interrupted"
         status["signal"] = stopper.signal or "on another host"
         log(f"{status['signal']}: stopped after {update} of {total} updates with a checkpoint; continue with "
             f"`sfl train --resume {run_dir}`")
-    save(state)
+    save(state, met if state == "stopped" else None)
     tracking.close()
     host_curricula = distributed.to_host(states.curriculum)
     for index, seed in enumerate(seeds if distributed.is_writer() else []):

@@ -73,12 +73,27 @@ def train_tiny_once(run_dir, config):
     return run_dir
 
 
-def test_step_budget_stops_at_the_first_update_that_reaches_it(tmp_path):
-    config = tiny("minigrid", "dr", **{"run.step_budget": 2 * TRAIN_STEPS + 1})
-    runs.create(tmp_path, config)
-    status = train.run(config, tmp_path, log=lambda text: None)
-    assert status["state"] == "stopped" and status["updates_done"] == 3 and status["total_env_steps"] == 3 * TRAIN_STEPS
-    assert json.loads((tmp_path / runs.CONFIG).read_text())["run"]["step_budget"] == 2 * TRAIN_STEPS + 1
+def test_step_budget_stops_at_the_update_boundary_nearest_it(tmp_path):
+    """By hand, 32 training steps per update: a budget of 81 stops at 96 (15 past, where 64 is 17 short), one of 79
+    at 64 (15 short). SFL's refresh adds 96 scoring steps at updates 0 and 2 (totals 128, 160, 288, 320): a budget
+    of 200 stops at 160 (40 short; the refresh would take it 88 past), and the same budget resumed trains nothing;
+    grown to 300 it goes on to 288 (12 short, where 320 is 20 past)."""
+    for budget, updates, total in ((2 * TRAIN_STEPS + 17, 3, 96), (2 * TRAIN_STEPS + 15, 2, 64)):
+        config = tiny("minigrid", "dr", **{"run.step_budget": budget})
+        runs.create(tmp_path / str(budget), config)
+        status = train.run(config, tmp_path / str(budget), log=lambda text: None)
+        assert (status["state"], status["updates_done"], status["total_env_steps"]) == ("stopped", updates, total)
+        assert status["budgets_met"] == ["steps"] and runs.stopped_by(status) == "step budget"
+        assert json.loads((tmp_path / str(budget) / runs.CONFIG).read_text())["run"]["step_budget"] == budget
+    config = tiny("minigrid", "sfl", **{"run.step_budget": 200})
+    runs.create(tmp_path / "sfl", config)
+    status = train.run(config, tmp_path / "sfl", log=lambda text: None)
+    assert (status["updates_done"], status["total_env_steps"], status["budgets_met"]) == (2, 160, ["steps"])
+    status = train.run(config, tmp_path / "sfl", resume=True, log=lambda text: None)
+    assert (status["state"], status["updates_done"], runs.stopped_by(status)) == ("stopped", 2, "step budget")
+    grown = plan.resume_config(tmp_path / "sfl", step_budget=300)
+    status = train.run(grown, tmp_path / "sfl", resume=True, log=lambda text: None)
+    assert (status["updates_done"], status["total_env_steps"], status["step_budget"]) == (3, 288, 300)
 
 
 def test_resuming_can_move_or_remove_a_budget(tmp_path):

@@ -128,7 +128,15 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
                 assert len(status["snapshot"]["load_average"]) == 3
     half = json.loads((plots / f"laptop-{group}-steps" / "data" / f"train-steps-0.5-{group}-dr.json").read_text())
     status = json.loads((out / "steps" / f"{group}-dr" / "status.json").read_text())
-    assert status["total_env_steps"] >= 300_000 > half["total_env_steps"] >= 150_000  # the quick step budget
+    # the quick step budget (and its half), met at an update boundary next to it, on either side
+    from sfl_cli import runs as run_files
+
+    for copy, budget in ((half, 150_000), (status, 300_000)):
+        rows = run_files.read_metrics(out / "steps" / f"{group}-dr")
+        totals = [max(row["total_env_steps"] for row in rows if row["update"] == update)
+                  for update in sorted({row["update"] for row in rows})]
+        largest_update = max(after - before for before, after in zip([0, *totals], totals))
+        assert "steps" in copy["budgets_met"] and abs(copy["total_env_steps"] - budget) <= largest_update, copy
     assert tables.make(f"laptop-{group}-steps/distribution", plots).count("\n") == 3
     assert tables.make(f"laptop-{group}-steps/score-analysis", plots).startswith("| score |")
     assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000

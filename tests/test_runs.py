@@ -112,6 +112,11 @@ def test_why_a_run_stopped():
              ({"state": "stopped", "step_budget": 100, "total_env_steps": 50, "time_budget": "2m",
                "wall_seconds": 121.0}, "time budget", "time"),
              ({"state": "stopped", "time_budget": "2m", "wall_seconds": 30.0}, "stopped", None),
+             # met at the update boundary nearest the budget, just short of it
+             ({"state": "stopped", "step_budget": 100, "total_env_steps": 96, "budgets_met": ["steps"]}, "step budget",
+              "steps"),
+             ({"state": "stopped", "time_budget": "2m", "wall_seconds": 110.0, "budgets_met": ["time"]}, "time budget",
+              "time"),
              ({"state": "running"}, "unfinished", None), ({"state": "interrupted"}, "unfinished", None),
              ({"state": "imported"}, "imported", None), ({}, "unknown", None)]
     for status, words, budget in cases:

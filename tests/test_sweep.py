@@ -394,3 +394,24 @@ def test_a_run_trained_with_another_configuration_than_its_spec_resolves_to_is_r
     code, out, err = run_cli("sweep", spec, "--dry-run")
     assert code == 1 and out == "" and f"run minigrid-dr-s0 of {tmp_path / 'exp'} trained with another configuration" in err
     assert f"(ppo.ent_coef: {config['ppo']['ent_coef']:.2f} -> {config['ppo']['ent_coef'] - 0.01}):" in err.replace("\n", "")
+
+
+def test_a_stop_just_short_of_its_budget_is_that_budget_met(tmp_path):
+    """`sfl train` stops at the update boundary nearest a budget, which may be just short of it (status.json's
+    `budgets_met`): the sweep copies that stop and resumes the run to the next; without the mark, a stop short of
+    its budget is one it did not meet."""
+    text = '[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nupdates = 10\n' \
+           'time_budget = "6s"\n'
+    sweep = sweeps.load(write(tmp_path, text))
+    run = sweep.runs[0]
+    directory = sweeps.run_dir(sweep.out, run)
+    directory.mkdir(parents=True)
+    (directory / "config.json").write_text("{}")
+    (directory / "checkpoint.msgpack").write_bytes(b"x")
+    status = {"state": "stopped", "updates_done": 3, "updates_total": 10, "time_budget": "3s", "wall_seconds": 2.8}
+    (directory / "status.json").write_text(json.dumps(status))
+    assert sweeps.next_step(run, sweep.out, act=False) == (["train", "--resume", str(directory)], "resume (stopped)")
+    (directory / "status.json").write_text(json.dumps({**status, "budgets_met": ["time"]}))
+    assert sweeps.next_step(run, sweep.out) == (["train", "--resume", str(directory), "--time-budget", "6s"],
+                                                "resume to the time budget")
+    assert json.loads((sweep.out / "time-0.5" / run.name / "status.json").read_text())["wall_seconds"] == 2.8

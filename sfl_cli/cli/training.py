@@ -46,12 +46,13 @@ def train(
                                           "for xland, of meta-updates (each one PPO step per ppo.chunk_steps). With "
                                           "--resume: the run's new total, above the updates done (extends a finished "
                                           "run; the lr anneal goes on from its current value to 0 at the new total)."),
-    time_budget: Optional[str] = typer.Option(None, "--time-budget", help="Stop cleanly once the run has trained "
-                                              "this long (e.g. 30m, 2h): training wall time without compilation, "
-                                              "summed over every session of the run (wall_seconds); resumable."),
-    step_budget: Optional[float] = typer.Option(None, "--step-budget", metavar="N", help="Stop cleanly at the first "
-                                                "update where total_env_steps (training, scoring and evaluation env "
-                                                "steps) reaches N (e.g. 5e7): the compute-matched comparison; "
+    time_budget: Optional[str] = typer.Option(None, "--time-budget", help="Stop cleanly at the update boundary "
+                                              "nearest this much training (e.g. 30m, 2h): wall time without "
+                                              "compilation, summed over every session of the run (wall_seconds); "
+                                              "resumable."),
+    step_budget: Optional[float] = typer.Option(None, "--step-budget", metavar="N", help="Stop cleanly at the update boundary "
+                                                "nearest N total_env_steps (training, scoring and evaluation env "
+                                                "steps; e.g. 5e7): the compute-matched comparison; "
                                                 "resumable. With --resume, 0 removes the run's step budget (and "
                                                 "--time-budget '' its time budget)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/ENV-METHOD-TIMESTAMP)."),

@@ -163,8 +163,14 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
 
 
 def _spent(status: dict) -> dict[str, float]:
-    """What a run (its status.json) has spent of each budget kind: total env steps, training wall seconds."""
-    return {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
+    """What a run (its status.json) has spent of each budget kind: total env steps, training wall seconds; a
+    budget its stop met (`budgets_met`: at the update boundary nearest it, perhaps just short) counts as spent."""
+    spent = {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
+    budgets = {"steps": status.get("step_budget"), "time": runs.parse_duration(status.get("time_budget") or "")}
+    for kind in status.get("budgets_met") or []:
+        if budgets.get(kind) is not None:
+            spent[kind] = max(spent[kind], budgets[kind])
+    return spent
 
 
 def _reached(spent: float, amount: float) -> bool:
