@@ -193,6 +193,7 @@ def test_difficulty_table_by_hand(tmp_path):
             {"run": f"out/steps/{group}-dr", "cvar": {"10": {"value": dr_cvar, "ci": [dr_cvar - 0.1, dr_cvar + 0.1]}},
              "mean_success": {"value": 0.0, "ci": None}}]})
     write(tmp_path / "laptop-other-60walls-steps", "distribution.json", {"unsolvable_fraction": 0.5})  # another env
+    write(tmp_path / "laptop-toy-90walls-steps", "distribution.json", {"unsolvable_fraction": 0.5})  # not trained yet
     write(tmp_path / "laptop-toy-60walls-steps", "train-steps-toy-60walls-dr.json", {"step_budget": 20000000})
     write(tmp_path / "laptop-toy-60walls-time", "train-time-toy-60walls-dr.json", {"time_budget": "40m"})
     assert tables.make("laptop-toy/difficulty", tmp_path).splitlines()[2:] == [
@@ -205,25 +206,31 @@ def _files(root: Path) -> dict[str, str]:
 
 
 def test_training_state_saves_a_group_and_restores_what_a_new_experiment_lacks(tmp_path):
-    """state.py: a group's runs and snapshots, the run's checkpoint but no snapshot's, no lock, no partial copy,
-    nothing of another group or of the caches; a directory a grown budget moved leaves the state; restoring
-    fills a new experiment directory and never replaces what it holds."""
+    """state.py: a group's runs and snapshots, the run's checkpoint but no snapshot's, the metrics and buffers of
+    the copies at whole budgets only, no lock, no partial copy, nothing of another group or of the caches; a
+    directory a grown budget moved leaves the state; restoring fills a new experiment directory and never
+    replaces what it holds."""
     out, state = tmp_path / "out", tmp_path / "state"
     for relative, text in {
             "sweep.json": "{}", "runs/g-dr/checkpoint.msgpack": "c", "runs/g-dr/params/seed-0.msgpack": "p",
-            "runs/g-dr/train.lock": "lock", "steps-0.25/g-dr/checkpoint.msgpack": "c1",
+            "runs/g-dr/train.lock": "lock", "runs/g-dr/metrics.parquet": "m", "steps-0.25/g-dr/checkpoint.msgpack": "c1",
             "steps-0.25/g-dr/params/seed-0.msgpack": "p1", "steps-0.25/g-dr/eval/levels.parquet": "e",
+            "steps-0.25/g-dr/metrics.parquet": "m1", "steps-0.25/g-dr/buffer-seed-0.parquet": "b1",
+            "steps-0.25/g-dr/status.json": "s1", "steps/g-dr/checkpoint.msgpack": "c2", "steps/g-dr/metrics.parquet": "m2",
+            "steps/g-dr/buffer-seed-0.parquet": "b2", "steps/g-dr/eval/levels.parquet": "e2",
             "steps/.g-dr.partial/status.json": "copying", "results/g-score-analysis-plr/analysis.json": "r",
             "results/steps-g-cvar/levels.parquet": "cvar", "runs/h-dr/checkpoint.msgpack": "h",
             "jax-cache/program": "j", "logs/g-dr.log": "log", "levels/g-draws.parquet": "d"}.items():
         (out / relative).parent.mkdir(parents=True, exist_ok=True)
         (out / relative).write_text(text)
     training_state.save(out, state, "h")
-    assert training_state.save(out, state, "g") == ["results/g-score-analysis-plr", "runs/g-dr", "steps-0.25/g-dr"]
+    assert training_state.save(out, state, "g") == [
+        "results/g-score-analysis-plr", "runs/g-dr", "steps-0.25/g-dr", "steps/g-dr"]
     assert _files(state) == {
         "results/g-score-analysis-plr/analysis.json": "r", "runs/g-dr/checkpoint.msgpack": "c",
-        "runs/g-dr/params/seed-0.msgpack": "p", "runs/h-dr/checkpoint.msgpack": "h",
-        "steps-0.25/g-dr/eval/levels.parquet": "e", "steps-0.25/g-dr/params/seed-0.msgpack": "p1", "sweep.json": "{}"}
+        "runs/g-dr/params/seed-0.msgpack": "p", "runs/g-dr/metrics.parquet": "m", "runs/h-dr/checkpoint.msgpack": "h",
+        "steps-0.25/g-dr/params/seed-0.msgpack": "p1", "steps-0.25/g-dr/status.json": "s1",
+        "steps/g-dr/metrics.parquet": "m2", "steps/g-dr/buffer-seed-0.parquet": "b2", "sweep.json": "{}"}
     # the budget grew: the quarter copy moved to earlier/, and the run went on
     (out / "earlier" / "steps-100").mkdir(parents=True)
     os.replace(out / "steps-0.25" / "g-dr", out / "earlier" / "steps-100" / "g-dr")
@@ -237,7 +244,7 @@ def test_training_state_saves_a_group_and_restores_what_a_new_experiment_lacks(t
     (fresh / "runs" / "g-dr").mkdir(parents=True)
     (fresh / "runs" / "g-dr" / "checkpoint.msgpack").write_text("newer")
     assert training_state.restore(state, fresh) == [
-        "earlier/steps-100/g-dr", "results/g-score-analysis-plr", "runs/h-dr"]
+        "earlier/steps-100/g-dr", "results/g-score-analysis-plr", "runs/h-dr", "steps/g-dr"]
     assert _files(fresh) == {**{name: text for name, text in _files(state).items() if not name.startswith("runs/g-dr/")},
                              "runs/g-dr/checkpoint.msgpack": "newer"}
     assert training_state.restore(tmp_path / "no-state", fresh) == []

@@ -2,8 +2,10 @@
 (a new clone, another day) where it stopped: what `sfl sweep` needs to go on with the runs and what the
 evaluations read. That is the experiment's sweep.json and, per run, its directory and its snapshots
 (docs/sweeps.md: the experiment directory). Left out, because they are remade or only speed things up: JAX's
-compilation cache, the logs, the level draws, the locks, and the snapshots' checkpoints. A snapshot's
-checkpoint only serves a grown budget's rewind; without it, the run starts again.
+compilation cache, the logs, the level draws, the locks, the evaluations' caches (`eval/`) and the snapshots'
+checkpoints (a snapshot's checkpoint only serves a grown budget's rewind; without it, the run starts again).
+Of a copy at a fraction of a budget (steps-0.25/NAME, ...; earlier/...) only what `sfl cvar` reads is kept:
+its parameters, config, status and snapshot record; the metrics and buffers are read at the whole budgets.
 
     python experiments/laptop/state.py save OUT STATE GROUP   # STATE holds OUT's runs GROUP-* as they are now
     python experiments/laptop/state.py restore STATE OUT      # OUT gets each run directory of STATE it lacks
@@ -23,7 +25,9 @@ RUNS = "runs"
 # A run's directories under the experiment directory: runs/NAME, each snapshot LABEL/NAME (steps, steps-0.25,
 # time-0.5, ...), earlier/KIND-AMOUNT/NAME, and results/NAME-... (the score analysis report.html reads).
 SNAPSHOT_PATTERNS = ("steps", "steps-*", "time", "time-*", "earlier/*")
-LEFT_OUT = ("train.lock", ".*")  # the training lock; partial copies and journals
+LEFT_OUT = ("train.lock", ".*", "eval")  # the training lock; partial copies and journals; evaluation caches
+WHOLE_SNAPSHOTS = ("steps", "time")  # the copies at a whole budget, which every evaluation reads
+FRACTION_LEFT_OUT = ("metrics.parquet", "buffer*.parquet")  # what only the whole budgets' evaluations read
 
 
 def run_directories(root: Path, group: str = "*") -> set[str]:
@@ -37,9 +41,19 @@ def run_directories(root: Path, group: str = "*") -> set[str]:
     return found
 
 
-def _copy(source: Path, target: Path, keep_checkpoint: bool) -> None:
-    """`source` copied to `target` whole, replacing it (a kill leaves the old copy or the new one)."""
-    ignored = LEFT_OUT if keep_checkpoint else (*LEFT_OUT, CHECKPOINT)
+def left_out(relative: str) -> tuple[str, ...]:
+    """The file patterns of a run directory (`run_directories`' relative path) the state does not keep."""
+    kind = relative.split("/")[0]
+    if kind in (RUNS, "results"):
+        return LEFT_OUT
+    if kind in WHOLE_SNAPSHOTS:
+        return (*LEFT_OUT, CHECKPOINT)
+    return (*LEFT_OUT, CHECKPOINT, *FRACTION_LEFT_OUT)
+
+
+def _copy(source: Path, target: Path, ignored: tuple[str, ...] = ()) -> None:
+    """`source` copied to `target` whole, less the `ignored` patterns, replacing it (a kill leaves the old copy
+    or the new one)."""
     partial = target.with_name(f".{target.name}.partial")
     shutil.rmtree(partial, ignore_errors=True)
     partial.parent.mkdir(parents=True, exist_ok=True)
@@ -62,7 +76,7 @@ def save(out: Path, state: Path, group: str) -> list[str]:
     for relative in sorted(run_directories(state, group) - held):
         shutil.rmtree(state / relative)
     for relative in sorted(held):
-        _copy(out / relative, state / relative, keep_checkpoint=relative.startswith(f"{RUNS}/"))
+        _copy(out / relative, state / relative, left_out(relative))
     if (out / SWEEP_FILE).exists():
         state.mkdir(parents=True, exist_ok=True)
         partial = state / f".{SWEEP_FILE}.partial"
@@ -80,7 +94,7 @@ def restore(state: Path, out: Path) -> list[str]:
     copied = []
     for relative in sorted(run_directories(state)):
         if not (out / relative).exists():
-            _copy(state / relative, out / relative, keep_checkpoint=True)
+            _copy(state / relative, out / relative)
             copied.append(relative)
     if (state / SWEEP_FILE).exists() and not (out / SWEEP_FILE).exists():
         out.mkdir(parents=True, exist_ok=True)

@@ -277,8 +277,9 @@ def difficulty(directory: Path) -> str:
     rows = []
     for steps in sorted(directory.parent.glob(f"laptop-{env}-*-steps")):
         group, _ = _parts(steps)
-        if not (steps / "data" / "distribution.json").exists():
-            continue
+        if not all((steps / "data" / name).exists() for name in (
+                "distribution.json", f"steps-{group}-curves-total_env_steps.json")):
+            continue  # a group not trained yet (its levels drawn, perhaps)
         drawn = _load(steps, "distribution.json")
         budget = []
         for table, key in (("steps", "step_budget"), ("time", "time_budget")):
