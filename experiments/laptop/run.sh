@@ -113,8 +113,10 @@ once() {
 # commit_files WHAT PATH...: with --commit, commit PATHs (under PLOTS) as "laptop artifact: WHAT".
 commit_files() {
   [ "$commit" = 1 ] || return 0
-  local what=$1; shift
-  git add -- "$@" > /dev/null 2>&1 || true
+  local what=$1 path; shift
+  for path in "$@"; do  # one at a time: a path that does not exist (yet) would make `git add` add none
+    [ ! -e "$path" ] || git add -- "$path" > /dev/null 2>&1 || true
+  done
   git commit -q -m "laptop artifact: $what" -- "$plots" > /dev/null 2>&1 || true
 }
 
