@@ -125,14 +125,21 @@ def stopped_by(status: dict) -> str:
         return state
     if state != "stopped":
         return "unfinished" if state is not None else "unknown"
-    met = status.get("budgets_met") or []  # the budgets the stop met at the update boundary nearest them
-    step_budget, total = status.get("step_budget"), status.get("total_env_steps")
-    if step_budget is not None and ("steps" in met or total is not None and total >= step_budget):
-        return "step budget"
+    met = budgets_met(status)
+    return "step budget" if "steps" in met else "time budget" if "time" in met else "stopped"
+
+
+def budgets_met(status: dict) -> set[str]:
+    """The budgets ("steps", "time") a run's status.json has met: reached, or named in its `budgets_met` (a stop
+    at the update boundary nearest them, which may be just short)."""
+    marked, met = set(status.get("budgets_met") or []), set()
+    step_budget = status.get("step_budget")
+    if step_budget is not None and ("steps" in marked or (status.get("total_env_steps") or 0) >= step_budget):
+        met.add("steps")
     time_budget = parse_duration(status.get("time_budget") or "")
-    if time_budget is not None and ("time" in met or (status.get("wall_seconds") or 0) >= time_budget):
-        return "time budget"
-    return "stopped"
+    if time_budget is not None and ("time" in marked or (status.get("wall_seconds") or 0) >= time_budget):
+        met.add("time")
+    return met
 
 
 _HELD: dict[Path, dict] = {}  # resolved lock path -> this process's holder record

@@ -440,19 +440,24 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
     # than it leaves it short of one. status.json's `budgets_met` names the budgets a stop met (reached, or
     # nearer than the next boundary); a resume with the same budget keeps it met.
     previous = runs.read_json(run_dir / runs.STATUS) if resume and (run_dir / runs.STATUS).exists() else {}
-    budgets = {"steps": ("step_budget", step_budget), "time": ("time_budget", config["run"]["time_budget"] or None)}
-    met_before = {kind for kind in previous.get("budgets_met") or [] if kind in budgets
-                  and budgets[kind][1] is not None and previous.get(budgets[kind][0]) == budgets[kind][1]}
-    last = {"time_refresh": 0.0, "time_update": 0.0, "time_eval": 0.0, "time_probe": 0.0, "eval": 0, "probe": 0}
+    unchanged = {"steps": previous.get("step_budget") == step_budget,
+                 "time": previous.get("time_budget") == (config["run"]["time_budget"] or None)}
+    met_before = {kind for kind in runs.budgets_met(previous) if unchanged[kind]}
+    # the last measured seconds of each part of an update, and env steps of its test set and probe
+    last_seconds = {"update": 0.0, "refresh": 0.0, "eval": 0.0, "probe": 0.0}
+    last_steps = {"refresh": trainer.curriculum.scoring_env_steps, "eval": 0, "probe": 0}
+
+    def due(update: int) -> list[str]:
+        """What update `update` does besides its PPO step: a refresh before it, the test set and the probe after."""
+        return [part for part, doing in (
+            ("refresh", bool(every) and update % every == 0),
+            ("eval", bool(eval_every) and trainer.test_set is not None and (update + 1) % eval_every == 0),
+            ("probe", bool(probe_every) and (update + 1) % probe_every == 0)) if doing]
 
     def budgets_met() -> list[str]:
-        refresh = bool(every) and update % every == 0
-        evaluating = bool(eval_every) and trainer.test_set is not None and (update + 1) % eval_every == 0
-        probing = bool(probe_every) and (update + 1) % probe_every == 0
-        coming_steps = (steps + refresh * trainer.curriculum.scoring_env_steps + evaluating * last["eval"]
-                        + probing * last["probe"])
-        coming_seconds = (last["time_update"] + refresh * last["time_refresh"] + evaluating * last["time_eval"]
-                          + probing * last["time_probe"])
+        coming = due(update)
+        coming_steps = steps + sum(last_steps[part] for part in coming)
+        coming_seconds = last_seconds["update"] + sum(last_seconds[part] for part in coming)
         met = set(met_before)
         if step_budget is not None and ledger.largest()["total_env_steps"] + coming_steps / 2 >= step_budget:
             met.add("steps")
@@ -487,31 +492,31 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
     # Only a resumed run can be out of budget here: nothing of this session counted yet.
     stop = distributed.agree(out_of_budget()) or interrupted()
     while update < total and not stop:
-        timings = {"time_refresh": 0.0}
-        if every and update % every == 0:
+        timings, doing = {"time_refresh": 0.0}, due(update)
+        if "refresh" in doing:
             tick = time.perf_counter()
             states = jax.block_until_ready(trainer.refresh(states))
-            timings["time_refresh"] = last["time_refresh"] = time.perf_counter() - tick
+            timings["time_refresh"] = last_seconds["refresh"] = time.perf_counter() - tick
             ledger.scoring_env_steps += trainer.curriculum.scoring_env_steps
         tick = time.perf_counter()
         states, metrics = jax.block_until_ready(trainer.update(states))
-        timings["time_update"] = last["time_update"] = time.perf_counter() - tick
+        timings["time_update"] = last_seconds["update"] = time.perf_counter() - tick
         ledger.train_env_steps += steps
         metrics = distributed.to_host(metrics)
         test = None
-        if eval_every and trainer.test_set is not None and (update + 1) % eval_every == 0:
+        if "eval" in doing:
             tick = time.perf_counter()
             test, test_return, test_steps = distributed.to_host(trainer.evaluate_test_set(states, seed_array))
             ledger.eval_env_steps += np.asarray(test_steps, np.int64)
-            timings["time_eval"] = last["time_eval"] = time.perf_counter() - tick
-            last["eval"] = int(np.max(test_steps))
-        if probe_every and (update + 1) % probe_every == 0:
+            timings["time_eval"] = last_seconds["eval"] = time.perf_counter() - tick
+            last_steps["eval"] = int(np.max(test_steps))
+        if "probe" in doing:
             tick = time.perf_counter()
             probed, probe_steps = distributed.to_host(trainer.probe(states, seed_array, jnp.int32(update)))
             metrics = {**metrics, **probed}
             ledger.eval_env_steps += np.asarray(probe_steps, np.int64)
-            timings["time_probe"] = last["time_probe"] = time.perf_counter() - tick
-            last["probe"] = int(np.max(probe_steps))
+            timings["time_probe"] = last_seconds["probe"] = time.perf_counter() - tick
+            last_steps["probe"] = int(np.max(probe_steps))
         ledger.tick()
         for index, seed in enumerate(seeds):
             row = {"update": update, "seed": seed, "env_steps": ledger.train_env_steps, **ledger.counters(index),

@@ -167,9 +167,8 @@ def _spent(status: dict) -> dict[str, float]:
     budget its stop met (`budgets_met`: at the update boundary nearest it, perhaps just short) counts as spent."""
     spent = {"steps": status.get("total_env_steps", 0), "time": status.get("wall_seconds", 0.0)}
     budgets = {"steps": status.get("step_budget"), "time": runs.parse_duration(status.get("time_budget") or "")}
-    for kind in status.get("budgets_met") or []:
-        if budgets.get(kind) is not None:
-            spent[kind] = max(spent[kind], budgets[kind])
+    for kind in runs.budgets_met(status):
+        spent[kind] = max(spent[kind], budgets[kind])
     return spent
 
 
