@@ -4,7 +4,8 @@ checkpoint.msgpack, status.json), 100 env steps and 1 s of wall time per update,
     fake_train.py train --env E --method M ... --out DIR [--updates N] [--step-budget S] [--time-budget T]
     fake_train.py train --resume DIR [--step-budget 0] [--time-budget '']
 
-FAKE_SLEEP=S: S seconds per update. SIGTERM: stop after the update, status "interrupted", exit 75 (as `sfl train`
+FAKE_SLEEP=S: S seconds per update. FAKE_REFRESH=METHOD:EVERY:STEPS: a run of METHOD takes STEPS more env steps at
+updates 1, 1 + EVERY, ... (SFL's refresh). SIGTERM: stop after the update, status "interrupted", exit 75 (as `sfl train`
 does). FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
 checkpoint and status "running", as a kill does."""
 
@@ -24,6 +25,8 @@ while args:
 if "--resume" in options:
     run = Path(options["--resume"][0])
     status = json.loads((run / "status.json").read_text())
+    argv = json.loads((run / "config.json").read_text())["argv"]
+    method = argv[argv.index("--method") + 1]
     if "--step-budget" in options:
         status["step_budget"] = int(float(options["--step-budget"][0])) or None
     if "--time-budget" in options:
@@ -32,6 +35,7 @@ else:
     run = Path(options["--out"][0])
     assert not (run / "config.json").exists(), "a new run into an existing one"
     run.mkdir(parents=True)
+    method = options["--method"][0]
     (run / "config.json").write_text(json.dumps({"argv": sys.argv[1:]}))
     step = options.get("--step-budget", [None])[0]
     status = {"updates_done": 0, "updates_total": int(options.get("--updates", ["10"])[0]),
@@ -39,6 +43,8 @@ else:
               "time_budget": options.get("--time-budget", [None])[0], "total_env_steps": 0, "wall_seconds": 0.0}
 kill = os.environ.get("FAKE_KILL_AT") if run.name in os.environ.get("FAKE_KILL", "").split(",") else None
 seconds = lambda text: float(text.rstrip("s")) if text else None
+refresh = os.environ.get("FAKE_REFRESH", "::").split(":")
+refresh_every, refresh_steps = (int(refresh[1]), int(refresh[2])) if refresh[0] == method else (1, 0)
 
 
 def save(state):
@@ -62,7 +68,7 @@ while True:
         save("stopped")
         break
     status["updates_done"] += 1
-    status["total_env_steps"] += 100
+    status["total_env_steps"] += 100 + refresh_steps * ((status["updates_done"] - 1) % refresh_every == 0)
     status["wall_seconds"] += 1.0
     time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
     save("running")  # a checkpoint every update

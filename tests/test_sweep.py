@@ -378,6 +378,73 @@ updates = 20\nstep_budget = 300\n"""
     assert done(exp / "steps" / "minigrid-sfl") == 6
 
 
+def test_a_run_that_never_started_takes_new_budgets_without_a_growth(tmp_path, run_cli, fake_train):
+    """Budgets raised before a run's first start: the run that trained grows (and says so), the one that never
+    started is recorded with the new budgets in silence, and trains to them."""
+    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr", "sfl"]
+updates = 20\nstep_budget = 300\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec, "--only", "method=dr")[0] == 0
+    exp = tmp_path / "exp"
+    assert not sweeps.run_dir(exp, "minigrid-sfl").exists()
+    spec.write_text(spec.read_text().replace("step_budget = 300", "step_budget = 600"))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 0 and "minigrid-dr: budgets grow (step_budget: 300 -> 600)" in err and "minigrid-sfl" not in err
+    assert run_cli("sweep", spec)[0] == 0
+    stored = json.loads((exp / "sweep.json").read_text())["runs"]
+    assert (stored["minigrid-dr"]["step_budget"], stored["minigrid-sfl"]["step_budget"]) == (600, 600)
+    done = lambda path: json.loads((path / "status.json").read_text())["updates_done"]
+    assert (done(exp / "steps" / "minigrid-dr"), done(exp / "steps" / "minigrid-sfl")) == (6, 6)
+    assert not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
+
+
+def test_match_steps_stops_a_run_where_the_run_it_names_stopped(tmp_path, run_cli, fake_train, monkeypatch):
+    """SFL's refresh (450 more env steps at updates 1, 5, 9, ...) stops it at 550 env steps for the 500 stop and
+    at 1,400 for the 1,000 one; DR (100 per update), matching it, stops at the first update past 550 and at
+    1,400, not at 500 and 1,000. Two at once: DR waits for SFL's copies."""
+    monkeypatch.setenv("FAKE_REFRESH", "sfl:4:450")
+    monkeypatch.setenv("FAKE_SLEEP", "0.02")
+    monkeypatch.setattr(sweeps.RunJob, "poll_seconds", 0.05)
+    text = """[sweep]\nout = "{out}"\nconcurrent = 2\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]
+methods = ["dr", "sfl"]\nupdates = 40\nstep_budget = 1000\nmatch_steps = "{env}-sfl"\n"""
+    spec = write(tmp_path, text)
+    assert [(run.name, run.match_steps) for run in sweeps.load(spec).runs] == [("minigrid-sfl", None),
+                                                                             ("minigrid-dr", "minigrid-sfl")]
+    code, out, _ = run_cli("sweep", spec, "--dry-run")
+    assert code == 0 and "minigrid-dr: waits for minigrid-sfl's steps-0.5 copy (match_steps)" in out
+    code, _, err = run_cli("sweep", spec, "--only", "method=dr")
+    assert code == 1 and "run minigrid-dr stops where minigrid-sfl stopped, and it waits for" in err
+    assert "--only name=minigrid-sfl" in err and not (tmp_path / "exp" / "runs" / "minigrid-dr").exists()
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    spent = lambda label, name: (lambda status: (status["step_budget"], status["total_env_steps"]))(
+        json.loads((exp / label / name / "status.json").read_text()))
+    assert spent("steps-0.5", "minigrid-sfl") == (500, 550) and spent("steps", "minigrid-sfl") == (1000, 1400)
+    assert spent("steps-0.5", "minigrid-dr") == (550, 600) and spent("steps", "minigrid-dr") == (1400, 1400)
+    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 2
+    grown = spec.read_text().replace("step_budget = 1000", "step_budget = 2000")
+    spec.write_text(grown)
+    code, _, err = run_cli("sweep", spec)
+    assert code == 1 and "stops where minigrid-sfl stopped (match_steps), and such a run's budgets cannot grow" in err
+    for wrong, problem in (('"{env}-ppo"', "names no run of the sweep"), ('"{env}-{method}"', None)):
+        spec.write_text(text.replace('"{env}-sfl"', wrong).replace("{out}", str(tmp_path / "other")))
+        if problem is None:  # every run its own: nothing to match
+            assert all(run.match_steps is None for run in sweeps.load(spec).runs)
+            continue
+        code, _, err = run_cli("sweep", spec, "--dry-run")
+        assert code == 1 and f"spec.toml:10: run minigrid-dr: match_steps = 'minigrid-ppo' {problem}" in err
+
+
+def test_the_laptop_artifacts_minigrid_runs_stop_where_sfl_stopped():
+    """experiments/laptop/sweep.toml: on 60 walls every method but SFL (and SFL ranked by PVL, whose refresh is
+    SFL's) takes SFL's step stops, and SFL trains first; the runs trained before match_steps keep their own."""
+    sweep = sweeps.load(Path(__file__).parents[1] / "experiments" / "laptop" / "sweep.toml")
+    matched = {run.name: run.match_steps for run in sweep.runs if run.match_steps}
+    assert matched == {f"minigrid-60walls-{method}": "minigrid-60walls-sfl"
+                       for method in ("dr", "plr", "accel", "plr-learnability")}
+    assert sweep.runs[0].name == "minigrid-60walls-sfl"
+
+
 def test_a_run_trained_with_another_configuration_than_its_spec_resolves_to_is_refused(tmp_path, run_cli, fake_train):
     """A preset changed under a started run (the same spec, another ppo.ent_coef): the sweep names the setting and
     refuses, rather than continuing the run with the configuration it started with."""

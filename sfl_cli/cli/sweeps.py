@@ -59,16 +59,23 @@ def sweep(
     todo = [run for run, step in steps if step is not None]
     if dry_run:
         rows = [{"name": run.name, "step_budget": run.step_budget, "time_budget": run.time_budget,
-                 "next": None if step is None else step[1],
-                 "command": None if step is None else sweeps.command_line(step[0])} for run, step in steps]
+                 "match_steps": run.match_steps, "next": None if step is None else step[1],
+                 "command": None if step is None or step[0] is None else sweeps.command_line(step[0])}
+                for run, step in steps]
         if as_json:
             print_json({"out": str(plan.out), "executor": plan.executor, "runs": rows})
         else:
             stdout.print(f"dry run: {len(rows)} runs in {plan.out} ({len(todo)} to run, executor {plan.executor}); "
                          "nothing started or written", highlight=False)
             for row in rows:
-                stdout.print(f"{row['name']}: " + (row["command"] or "done"), highlight=False, markup=False)
+                stdout.print(f"{row['name']}: " + (row["command"] or row["next"] or "done"), highlight=False,
+                             markup=False)
         return
+    training = {run.name for run in todo}
+    for run, step in steps:  # a run that waits for a copy no run of this call will make would wait forever
+        if step is not None and step[0] is None and run.match_steps not in training:
+            raise SflError(f"run {run.name} stops where {run.match_steps} stopped, and it {step[1]}: "
+                           f"train {run.match_steps} first, or with it (--only name={run.match_steps})")
     if plan.executor == "slurm":
         sweeps.slurm_executor(plan)  # refuses before anything is written when SLURM is out of reach
     with sweeps.lock(plan.out):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from sfl_cli import runs
 from sfl_cli.errors import SflError
-from sfl_cli.sweep.spec import BUDGET_KINDS, SWEEP_FILE, Run, Sweep
+from sfl_cli.sweep.spec import BUDGET_KINDS, SWEEP_FILE, Run, Sweep, snapshot_label
 
 
 def run_dir(out: Path, run: Run | str) -> Path:
@@ -37,6 +37,7 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
         if isinstance(data.get("snapshots"), bool):
             data["snapshots"] = [1.0] if data["snapshots"] else []
     growths, chosen_names = {}, None if chosen is None else {run.name for run in chosen}
+    restated = set()
     for run in sweep.runs:
         trained = run_dir(sweep.out, run) / runs.CONFIG
         changes = config_changes(runs.read_json(trained), run.config()) if trained.exists() else []
@@ -44,7 +45,12 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
             raise SflError(f"run {run.name} of {sweep.out} trained with another configuration than its spec gives now "
                            f"({'; '.join(changes)}): its preset (or a default) changed since it started, and a sweep "
                            f"continues a run as it is; name the run differently, or give another --out")
-        if run.name in stored and stored[run.name] != run.record():
+        if run.name not in stored or stored[run.name] == run.record():
+            continue
+        if _holds_nothing(sweep.out, run, stored[run.name]):
+            if chosen_names is None or run.name in chosen_names:
+                restated.add(run.name)  # never started: it takes its new record in silence
+        else:
             old, new = stored[run.name], run.record()
             changes = [f"{key}: {json.dumps(old.get(key))} -> {json.dumps(new.get(key))}"
                        for key in sorted({*old, *new}) if old.get(key) != new.get(key)]
@@ -63,9 +69,19 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
             runs.write_json(sweep.out / MOVES_FILE, {"moves": moves, "rewinds": rewinds})
             _finish_moves(sweep.out)
         merged = {**stored, **{run.name: run.record() for run in sweep.runs
-                               if run.name not in stored or stored[run.name] == run.record() or run.name in growths}}
+                               if run.name not in stored or stored[run.name] == run.record() or run.name in growths
+                               or run.name in restated}}
         runs.write_json(path, {"spec": str(sweep.spec_path), "runs": merged})
     return growths
+
+
+def _holds_nothing(out: Path, run: Run, old: dict) -> bool:
+    """Whether the experiment holds nothing of a run (`old`: its sweep.json record): it never started (no
+    directory, no copy) and was never submitted to SLURM (a queued job trains the run it was given)."""
+    jobs = Path(out) / "jobs.json"
+    labels = {label for label, _, _ in (*run.stops(), *Run.from_record(old).stops())}
+    return not run_dir(out, run).exists() and not any(snapshot_path(out, label, run.name).exists() for label in labels) \
+        and not (jobs.exists() and any(job["name"] == run.name for job in runs.read_json(jobs)))
 
 
 # What a run's config.json may hold other than its spec: budgets and sessions (`run`, `history`), the packages and
@@ -122,6 +138,9 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
     new, before = run.record(), Run.from_record(old)
     if any(old.get(key) != new.get(key) for key in {*old, *new} - {"step_budget", "time_budget"}):
         return None
+    if run.match_steps is not None:
+        raise SflError(f"run {run.name} of {out} stops where {run.match_steps} stopped (match_steps), and such a run's "
+                       f"budgets cannot grow: give the grown runs other names, or another --out")
     for kind in BUDGET_KINDS:
         was, grown = before.budget(kind), run.budget(kind)
         if (was is None) != (grown is None) or (was is not None and grown < was):
@@ -241,21 +260,43 @@ def snapshot_path(out: Path, kind: str, name: str) -> Path:
     return Path(out) / kind / name
 
 
+def stop_amount(out: Path, run: Run, kind: str, fraction: float) -> float | None:
+    """Where the run stops for a budget kind at a fraction of it: that fraction of the budget, or for the steps
+    of a run with `match_steps`, the total env steps of the matched run's copy there (None: not made yet)."""
+    if kind == "steps" and run.match_steps is not None:
+        copy = snapshot_path(out, snapshot_label(kind, fraction), run.match_steps) / runs.STATUS
+        return runs.read_json(copy).get("total_env_steps") if copy.exists() else None
+    return fraction * run.budget(kind)
+
+
+def _waits(run: Run, label: str) -> tuple[None, str]:
+    return None, f"waits for {run.match_steps}'s {label} copy (match_steps)"
+
+
 def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None = None,
-              rewind: tuple[str, str] | None = None) -> tuple[list[str], str] | None:
-    """The `sfl train` arguments the run needs next (and why), or None when it is done. Acting, it first
-    removes a run killed before its first checkpoint and takes the snapshot of a budget just reached
+              rewind: tuple[str, str] | None = None) -> tuple[list[str] | None, str] | None:
+    """The `sfl train` arguments the run needs next (and why), or None when it is done; the arguments are None
+    while the run waits for a copy of the run it matches (`match_steps`) to know where it stops. Acting, it
+    first removes a run killed before its first checkpoint and takes the snapshot of a budget just reached
     (`snapshots`); with act=False it only says what it would do. `held`: the snapshot directories the run
     will hold (a growth not yet carried out, `Growth.labels`) instead of those it holds, and `rewind` the
     snapshot it will go back to (`Growth.rewind`)."""
     directory = run_dir(out, run)
     state = directory if rewind is None else out / rewind[0] if rewind[0] else None  # None: it starts again
+
+    def start(why: str):
+        if run.match_steps is None:
+            return run.train_args(directory), why
+        steps = stop_amount(out, run, "steps", run.snapshots[0])  # match_steps: a step budget and snapshots
+        return _waits(run, snapshot_label("steps", run.snapshots[0])) if steps is None else (
+            run.train_args(directory, steps), why)
+
     if state is None or not (state / runs.CONFIG).exists():
-        return run.train_args(directory), "start"
+        return start("start")
     if not (state / runs.CHECKPOINT).exists():  # killed before its first checkpoint: nothing to keep
         if act:
             shutil.rmtree(directory)
-        return run.train_args(directory), "start again (killed before its first checkpoint)"
+        return start("start again (killed before its first checkpoint)")
     status = runs.read_json(state / runs.STATUS) if (state / runs.STATUS).exists() else {}
     reason = stopped_by(status)
     if reason is None:
@@ -266,20 +307,24 @@ def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None
     if not run.snapshots:  # done at the first budget it reaches; one it has not (grown budgets): on to them
         if reason == "updates" or any(_reached(spent[kind], run.budget(kind)) for kind in run.kinds()):
             return None
-        return ["train", "--resume", str(directory), *run.budget_args(1, 1)], "resume to its grown budgets"
-    pending: dict[str, float] = {}
+        return ["train", "--resume", str(directory), *run.budget_args(run.step_budget, run.budget("time"))], \
+            "resume to its grown budgets"
+    pending: dict[str, float | None] = {}
     labels = []
     for label, kind, fraction in run.stops():
         if (label in held) if held is not None else snapshot_path(out, label, run.name).exists():
             continue
-        if reason == "updates" or _reached(spent[kind], fraction * run.budget(kind)):
+        amount = stop_amount(out, run, kind, fraction)
+        if reason == "updates" or (amount is not None and _reached(spent[kind], amount)):
             if act:
                 snapshot(directory, snapshot_path(out, label, run.name))
         elif kind not in pending:
-            pending[kind] = fraction
+            pending[kind] = amount
             labels.append(label)
     if not pending:
         return None
+    if pending.get("steps", 0) is None:  # its next step stop is the matched run's, not made yet
+        return _waits(run, labels[list(pending).index("steps")])
     args = run.budget_args(pending.get("steps"), pending.get("time"))
     if "steps" in run.kinds() and "steps" not in pending:
         args += ["--step-budget", "0"]

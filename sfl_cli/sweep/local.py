@@ -35,20 +35,32 @@ class RunJob:
     checkpoints at its next update boundary) and the same job is requeued, to resume."""
 
     program: list[str] | None = None  # the `sfl` to run (default this Python's `-m sfl_cli`; tests swap it)
+    poll_seconds = 5.0  # how often a run that waits for the copy of the run it matches (match_steps) looks again
 
     def __init__(self, run: Run, out: Path, env: dict | None = None):
         self.run, self.out, self.env = run, Path(out).absolute(), env
+        # run name -> whether its job has ended (the local executor's; None: wait as long as the job may)
+        self.ended: Callable[[str], bool] | None = None
         self.program = self.program  # the class's, as the instance's: it travels to a SLURM node with the job
         self._child = None
 
     def __getstate__(self):  # what submitit sends to the node: the run, not the child process
-        return {"run": self.run, "out": self.out, "env": self.env, "program": self.program, "_child": None}
+        return {"run": self.run, "out": self.out, "env": self.env, "program": self.program, "_child": None,
+                "ended": None}
 
     def __call__(self) -> dict:
         log = log_path(self.out, self.run)
         log.parent.mkdir(parents=True, exist_ok=True)
         while (step := next_step(self.run, self.out)) is not None:
             args, why = step
+            if args is None:  # the run it matches (being trained beside it) has not made that copy yet
+                if self.ended is not None and self.ended(self.run.match_steps):
+                    again = next_step(self.run, self.out, act=False)
+                    if again is not None and again[0] is None:
+                        raise SflError(f"run {self.run.name}: {self.run.match_steps} ended, and it {why}")
+                    continue
+                time.sleep(self.poll_seconds)
+                continue
             with open(log, "a") as handle:
                 handle.write(f"# {why}: {command_line(args)}\n")
                 handle.flush()
@@ -124,12 +136,16 @@ def run_local(sweep: Sweep, todo: list[Run], concurrent: int, on_event: Callable
 
     env = environment(sweep)
     results = {}
+    ended = set()  # the runs whose job has ended: a run that waits for one of them (match_steps) waits no more
     with ThreadPoolExecutor(max_workers=concurrent) as pool:
-        futures = {}
+        futures, names = {}, {run.name for run in todo}
         for run in todo:
-            futures[pool.submit(_local_job, RunJob(run, sweep.out, env), on_event)] = run
+            job = RunJob(run, sweep.out, env)
+            job.ended = lambda name: name in ended or name not in names
+            futures[pool.submit(_local_job, job, on_event)] = run
         for future in as_completed(futures):
             run = futures[future]
+            ended.add(run.name)
             try:
                 results[run.name] = future.result()
                 on_event("done", run, results[run.name])

@@ -21,8 +21,8 @@ SWEEP_KEYS = {"out": "the experiment directory", "executor": "local or slurm", "
               "snapshots": "copy each run at (fractions of) each budget", "compilation_cache": "JAX's cache directory"}
 SELECT_KEYS = ("env", "method", "score", "name")  # what --only selects runs by
 GRID_KEYS = {"envs", "methods", "score", "preset", "seeds", "seed_groups", "updates", "step_budget", "time_budget",
-             "set", "variants", "budgets", "exclude", "cells", "name", "snapshots"}
-RUN_KEYS = ("score", "preset", "updates", "step_budget", "time_budget", "set")  # what a cell may override
+             "set", "variants", "budgets", "exclude", "cells", "name", "snapshots", "match_steps"}
+RUN_KEYS = ("score", "preset", "updates", "step_budget", "time_budget", "set", "match_steps")  # what a cell may override
 BUDGET_KEYS = {"name", "updates", "step_budget", "time_budget"}
 MATCH_KEYS = {"env", "method", "seed", "variant", "budget", "name"}
 SLURM_KEYS = {"partition": "slurm_partition", "time": "timeout_min", "gpus": "gpus_per_node",
@@ -48,11 +48,16 @@ class Run:
     time_budget: str | None = None
     sets: tuple[tuple[str, str], ...] = ()
     snapshots: tuple[float, ...] = ()  # the fractions of each budget at which the run is copied (1: the whole)
+    # The run whose step spends are this run's step stops (`match_steps`): at each fraction, the total env steps
+    # of that run's copy there, rather than the fraction of the step budget.
+    match_steps: str | None = None
 
     def record(self) -> dict:
         data = dataclasses.asdict(self)
         data["sets"] = dict(self.sets)
         data["snapshots"] = list(self.snapshots)
+        if self.match_steps is None:  # as runs were recorded before match_steps
+            del data["match_steps"]
         return data
 
     @classmethod
@@ -78,14 +83,14 @@ class Run:
         a quarter of the step budget, "steps" for the whole of it."""
         return [(snapshot_label(kind, fraction), kind, fraction) for kind in self.kinds() for fraction in self.snapshots]
 
-    def budget_args(self, step_fraction: float | None, time_fraction: float | None) -> list[str]:
-        """--step-budget / --time-budget at these fractions of the run's budgets (None: no such budget)."""
+    def budget_args(self, steps: float | None, seconds: float | None) -> list[str]:
+        """--step-budget / --time-budget of these amounts, env steps and seconds (None: no such budget; the
+        whole time budget as the spec wrote it)."""
         args = []
-        if self.step_budget is not None and step_fraction is not None:
-            args += ["--step-budget", str(round(self.step_budget * step_fraction))]
-        if self.time_budget and time_fraction is not None:
-            args += ["--time-budget", self.time_budget if time_fraction == 1 else
-                     f"{self.budget('time') * time_fraction:g}s"]
+        if self.step_budget is not None and steps is not None:
+            args += ["--step-budget", str(round(steps))]
+        if self.time_budget and seconds is not None:
+            args += ["--time-budget", self.time_budget if seconds == self.budget("time") else f"{seconds:g}s"]
         return args
 
     def config(self) -> dict:
@@ -97,8 +102,9 @@ class Run:
             overrides[configuration.score_key(self.method)] = self.score
         return configuration.resolve(self.env, self.method, self.preset, None, overrides)
 
-    def train_args(self, run_dir) -> list[str]:
-        """`sfl train` arguments that start this run in `run_dir` (with snapshots, to its first stops)."""
+    def train_args(self, run_dir, steps: float | None = None) -> list[str]:
+        """`sfl train` arguments that start this run in `run_dir` (with snapshots, to its first stops; `steps`:
+        its first step stop, when not the fraction of its step budget)."""
         args = ["train", "--env", self.env, "--method", self.method, "--preset", self.preset,
                 "--seed", str(self.seed), "--seeds", str(self.seeds), "--out", str(run_dir)]
         if self.score is not None:
@@ -106,7 +112,9 @@ class Run:
         if self.updates is not None:
             args += ["--updates", str(self.updates)]
         first = self.snapshots[0] if self.snapshots else 1
-        args += self.budget_args(first, first)
+        time = self.budget("time")
+        args += self.budget_args(steps if steps is not None else self.step_budget and self.step_budget * first,
+                                 time and time * first)
         for key, value in self.sets:
             args += ["--set", f"{key}={value}"]
         return args
@@ -322,6 +330,11 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
                             values["set"] = values["set"] + _set_strings(cell["set"], where)
                         elif key in cell:
                             values[key] = cell[key]
+            match = values["match_steps"]
+            if match is not None and not isinstance(match, str):
+                raise where.error(f"match_steps is the name of the run whose step spends the run stops at, a "
+                                  f"template as name is (e.g. \"{{env}}-{{variant}}-sfl\"); got {match!r}", "match_steps")
+            leader = match and match.format(**{**keys, "seed": seed_text}, score=values["score"] or "")
             updates = values["updates"]
             if updates is not None and (isinstance(updates, bool) or not isinstance(updates, int) or updates < 1):
                 raise where.error(f"updates must be a positive whole number, got {updates!r}", "updates")
@@ -330,7 +343,7 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
                                  preset=values["preset"] or "paper", score=values["score"], updates=updates,
                                  step_budget=_step_budget(values["step_budget"], where),
                                  time_budget=_time_budget(values["time_budget"], where), sets=sets,
-                                 snapshots=grid_snapshots))
+                                 snapshots=grid_snapshots, match_steps=None if leader == name else leader or None))
         expanded += grid_runs
     if not expanded:
         raise where.error("the grid is empty: every cell is excluded (or a list is empty); nothing to run", "grid")
@@ -339,6 +352,7 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
     if twice:
         raise where.error(f"two runs would be named {twice[0]!r}: give the grids a name = \"...\" template "
                           "({env}, {method}, {score}, {seed}, {variant}, {budget})", "name" if "name =" in text else "grid")
+    expanded = _leaders_first(expanded, where)
     for run in expanded:
         if run.snapshots and not run.kinds():
             raise where.error(f"snapshots = true copies a run at each of its budgets; run {run.name} has none "
@@ -356,6 +370,25 @@ def load(spec_path, out: str | os.PathLike | None = None, executor: str | None =
     cache = settings.get("compilation_cache", "jax-cache")
     return Sweep(spec_path=spec_path, out=Path(out), executor=executor, concurrent=concurrent,
                  compilation_cache=cache or None, runs=expanded, slurm=slurm)
+
+
+def _leaders_first(expanded: list[Run], where: _Where) -> list[Run]:
+    """The runs with each `match_steps` run before the runs that match it (otherwise in the spec's order), each
+    such pair checked: the same step budget and snapshots, and a leader that matches no other run."""
+    by_name = {run.name: run for run in expanded}
+    for run in expanded:
+        if run.match_steps is None:
+            continue
+        leader = by_name.get(run.match_steps)
+        problem = (f"names no run of the sweep (runs: {', '.join(sorted(by_name))})" if leader is None else
+                   f"matches another run itself ({leader.match_steps})" if leader.match_steps else
+                   "has another step budget" if leader.step_budget != run.step_budget or run.step_budget is None else
+                   "has other snapshots" if leader.snapshots != run.snapshots or not run.snapshots else None)
+        if problem:
+            raise where.error(f"run {run.name}: match_steps = {run.match_steps!r} {problem}; the run it names takes the "
+                              f"same step budget and snapshots and follows no other run", "match_steps")
+    leaders = {run.match_steps for run in expanded}
+    return sorted(expanded, key=lambda run: run.name not in leaders)
 
 
 def select(sweep: Sweep, only: list[str]) -> list[Run]:
