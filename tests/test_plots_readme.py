@@ -82,13 +82,17 @@ def test_budget_table_and_figure_by_hand(tmp_path):
                         "cvar": {"10": {"value": value, "ci": [value - 0.1, value + 0.05]}},
                         "mean_success": {"value": value / 2, "ci": None}}
                        for method, value in (("dr", dr), ("plr", plr), ("accel", 0.9))]
+        spent = {"sfl": 6_258_192, "dr": 6_260_000} if fraction == "0.25" else {}  # the 1× copies say nothing
         write(tmp_path / f"laptop-{group}-steps", f"{label}-{group}-cvar.json",
-              {"reference": f"out/{label}/{group}-sfl", "differences": differences})
-    assert tables.make(f"laptop-{group}-steps/budgets", tmp_path).splitlines()[2:] == [
-        "| 0.25 | sfl − dr | +0.100 [+0.050, +0.200] | +0.050 |",
-        "| 0.25 | sfl − plr | -0.050 [-0.100, +0.050] | -0.025 |",
-        "| 1 | sfl − dr | +0.300 [+0.250, +0.400] | +0.150 |",
-        "| 1 | sfl − plr | +0.000 [-0.050, +0.100] | +0.000 |"]
+              {"reference": f"out/{label}/{group}-sfl", "differences": differences,
+               "runs": [{"run": f"{group}-{method}", "total_env_steps": steps} for method, steps in spent.items()]})
+    assert tables.make(f"laptop-{group}-steps/budgets", tmp_path).splitlines()[0::2] == [
+        "| budget fraction | difference | spent (total env steps: sfl / it) | CVaR@10% | mean success |",
+        "| 0.25 | sfl − dr | 6.26 M / 6.26 M | +0.100 [+0.050, +0.200] | +0.050 |",
+        "| 1 | sfl − dr | — / — | +0.300 [+0.250, +0.400] | +0.150 |"]
+    assert tables.make(f"laptop-{group}-steps/budgets", tmp_path).splitlines()[3::2] == [
+        "| 0.25 | sfl − plr | 6.26 M / — | -0.050 [-0.100, +0.050] | -0.025 |",
+        "| 1 | sfl − plr | — / — | +0.000 [-0.050, +0.100] | +0.000 |"]
     assert tables.budget_figure(tmp_path, group).stat().st_size > 10_000  # the time table has no data: its panels stay empty
     write(tmp_path / f"laptop-{group}-steps", "distribution.json", {"unsolvable_fraction": 0.25, "unsolvable_draws": 2000})
     write(tmp_path / f"laptop-{group}-steps", f"steps-{group}-curves-total_env_steps.json", {"runs": [

@@ -171,8 +171,9 @@ def _flip(stats: dict) -> dict:
 
 
 def by_budget(plots: Path, group: str, table: str, against=AGAINST) -> list[dict]:
-    """[{fraction, method, cvar10, mean}] of SFL − method (each of `against`; None: every run compared) at
-    each budget fraction the data has."""
+    """[{fraction, method, cvar10, mean, spent}] of SFL − method (each of `against`; None: every run compared) at
+    each budget fraction the data has; `spent`: what SFL and the method spent of the table's budget (total env
+    steps, or training seconds; None where the data does not say)."""
     rows = []
     for fraction in FRACTIONS:
         label = table if fraction == "1" else f"{table}-{fraction}"
@@ -182,22 +183,29 @@ def by_budget(plots: Path, group: str, table: str, against=AGAINST) -> list[dict
         report = json.loads(path.read_text())
         if _method(report["reference"], group) != "sfl":
             raise ValueError(f"{path}: the reference of --compare is {report['reference']}, not the SFL run")
+        counted = {Path(run["run"]).name: run.get("total_env_steps" if table == "steps" else "wall_seconds")
+                   for run in report.get("runs", [])}
+        spent = lambda run: counted.get(Path(run).name)
         for difference in report["differences"]:
             method = _method(difference["run"], group)
             if against is None or method in against:
                 rows.append({"fraction": float(fraction), "method": method,
-                             "cvar10": _flip(difference["cvar"]["10"]), "mean": _flip(difference["mean_success"])})
+                             "cvar10": _flip(difference["cvar"]["10"]), "mean": _flip(difference["mean_success"]),
+                             "spent": (spent(report["reference"]), spent(difference["run"]))})
     return rows
 
 
 def budgets(directory: Path) -> str:
     """SFL − DR and SFL − PLR at CVaR@10 % and at the mean success, with 95 % intervals, at each budget fraction."""
     group, table = _parts(directory)
-    rows = [[f"{row['fraction']:g}", f"sfl − {row['method']}", _interval(row["cvar10"], signed=True),
+    amount = (lambda value: _millions(value)) if table == "steps" else (lambda value: f"{value / 60:.1f} min")
+    spent = lambda pair: " / ".join("—" if value is None else amount(value) for value in pair)
+    rows = [[f"{row['fraction']:g}", f"sfl − {row['method']}", spent(row["spent"]), _interval(row["cvar10"], signed=True),
              _interval(row["mean"], signed=True)] for row in by_budget(directory.parent, group, table)]
     if not rows:
         raise FileNotFoundError(f"{directory}/data has no {table}-*-{group}-cvar.json: run experiments/laptop/run.sh")
-    return _table(["budget fraction", "difference", "CVaR@10%", "mean success"], rows)
+    counted = "total env steps" if table == "steps" else "training wall time"
+    return _table(["budget fraction", "difference", f"spent ({counted}: sfl / it)", "CVaR@10%", "mean success"], rows)
 
 
 def _dr_curves(steps_directory: Path, group: str) -> dict:
