@@ -112,6 +112,14 @@ def test_passes_are_independent_and_results_do_not_depend_on_the_batch(tiny_mini
     part_success, part_return = evaluate(episodes.pass_key(0, "A"), subset)  # another chunk shape and order
     np.testing.assert_array_equal(part_success, success_a[subset])
     np.testing.assert_allclose(part_return, return_a[subset], rtol=1e-6)
+    # acting on the mode in Minigrid (dynamics deterministic given the level): every episode of a level is the
+    # same, whatever the key, so each level is solved always or never
+    mode = lambda key: episodes.evaluate_levels(run.trainer.module, run.params[0], "minigrid", level_set.params,
+                                                level_set.levels, ids, key, 10, deterministic=True)
+    (mode_a, mode_return_a), (mode_b, mode_return_b) = mode(episodes.pass_key(0, "A")), mode(episodes.pass_key(0, "B"))
+    np.testing.assert_array_equal(mode_a, mode_b)
+    np.testing.assert_allclose(mode_return_a, mode_return_b, rtol=1e-6)
+    assert set(np.unique(mode_a)) <= {0.0, 1.0}
 
 
 def test_cache_is_reused_and_extended(tiny_minigrid_runs, level_file, tmp_path, monkeypatch):

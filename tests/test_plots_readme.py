@@ -143,6 +143,10 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
         assert "steps" in copy["budgets_met"] and abs(copy["total_env_steps"] - budget) <= largest_update, copy
     assert tables.make(f"laptop-{group}-steps/distribution", plots).count("\n") == 3
     assert tables.make(f"laptop-{group}-steps/score-analysis", plots).startswith("| score |")
+    spread = json.loads((plots / f"laptop-{group}-steps" / "data" / f"{group}-policy-spread.json").read_text())
+    assert spread["num_levels"] == 40 and sorted(spread["seeds"]) == ["0", "1", "2"]
+    assert all(len(row["log_std"]) == 2 and 0 <= row["success_mean_action"] <= 1 for row in spread["seeds"].values())
+    assert tables.make(f"laptop-{group}-steps/policy-spread", plots).count("\n") == 2 + 3
     assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000
     assert "jaxnav-fill0.3 wall" in (plots / "laptop-cpu-time.log").read_text()
     # The training state: every run and snapshot, only the runs' checkpoints. On a new experiment directory (a

@@ -20,6 +20,7 @@
 #   TABLE-FRACTION-GROUP-cvar.json   CVaR and mean success with 95 % intervals, SFL against each method, at
 #                       each budget fraction, on the shipped level set of the distribution trained on
 #   TABLE-GROUP-{dominate,test-set,buffers,curves-*}.json and report.json at the whole budgets
+#   GROUP-policy-spread.json  JaxNav: DR's log-std and its success acting on samples and on the mean
 # and PLOTS/laptop-GROUP-budgets.png (SFL − DR and SFL − PLR at CVaR@10 % and the mean, by budget).
 # Every output is skipped when it exists, so the pipeline runs in parts, on different days: commit PLOTS
 # after each group (--commit does: one commit per finished step), and a rerun continues where it stopped (a
@@ -222,6 +223,10 @@ print(json.dumps({row["name"]: [row["step_budget"], row["time_budget"]] for row 
     done
   fi
   score_analysis "$group"
+  case "$group" in  # JaxNav's Gaussian policy: does its spread bound its success? (policy_spread.py)
+    jaxnav-*) [ ! -d "$out/runs/$group-dr" ] || once "$plots/laptop-$group-steps/data/$group-policy-spread.json" \
+      "$python" "$here/policy_spread.py" "$out/runs/$group-dr" -n "$eval_levels" --episodes "$eval_episodes" ;;
+  esac
   for table in steps time; do
     for fraction in 0.25 0.5 1; do evaluate "$group" "$table" "$fraction"; done
   done

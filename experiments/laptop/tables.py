@@ -349,10 +349,20 @@ def budget_figure(plots: Path, group: str) -> Path:
     return path
 
 
+def policy_spread(directory: Path) -> str:
+    """JaxNav DR's final policy, per seed: its log-std per action dimension, and its mean success acting on
+    sampled actions (the protocol) and on the Gaussian's mean (policy_spread.py)."""
+    group, _ = _parts(directory)
+    data = _load(directory, f"{group}-policy-spread.json")
+    rows = [[seed, ", ".join(f"{value:.2f}" for value in row["log_std"]), f"{row['success_sampled']:.3f}",
+             f"{row['success_mean_action']:.3f}"] for seed, row in data["seeds"].items()]
+    return _table(["seed", "log-std (v, ω)", "success, sampled actions", "success, mean action"], rows)
+
+
 KINDS = {"ledger": ledger, "cvar": cvar, "cvar-difference": cvar_difference, "easy-cvar": easy_cvar,
          "easy-cvar-difference": easy_cvar_difference, "dominate": dominate, "test-set": test_set,
          "buffers": buffers, "score-analysis": score_analysis, "budgets": budgets, "distribution": distribution,
-         "claims": claims, "difficulty": difficulty}
+         "claims": claims, "difficulty": difficulty, "policy-spread": policy_spread}
 
 
 def make(name: str, plots: Path = PLOTS) -> str:

@@ -48,14 +48,14 @@ def chunk_size(count: int, episodes: int, num_agents: int) -> int:
 
 
 @functools.cache
-def _chunk_fn(module, env_name: str, env_params, episodes: int):
-    """One jitted function per (network, env, params, episodes), shared by every run with that network;
-    jit compiles it once per chunk shape."""
+def _chunk_fn(module, env_name: str, env_params, episodes: int, deterministic: bool = False):
+    """One jitted function per (network, env, params, episodes, way of acting), shared by every run with that
+    network; jit compiles it once per chunk shape."""
     from sfl_cli import envs
 
     env = envs.make(env_name)
     agents = num_agents_of(env_params)
-    acting = policies.make_policy(env, module, agents)
+    acting = policies.make_policy(env, module, agents, deterministic)
     hidden = lambda batch: module.initial_hidden(batch * agents)
 
     def run(net_params, key, levels, level_ids):
@@ -68,17 +68,18 @@ def _chunk_fn(module, env_name: str, env_params, episodes: int):
 
 
 def evaluate_levels(module, net_params, env_name: str, env_params, levels, level_ids, key, episodes: int,
-                    on_chunk=None):
+                    on_chunk=None, deterministic: bool = False):
     """Success (mean over episodes of the fraction of active agents that arrived) and mean team return
     per level of `levels` with policy `module`(`net_params`) -> (success [N], mean_return [N]), float64
-    numpy. `on_chunk(levels_done)` after each compiled call."""
+    numpy. `on_chunk(levels_done)` after each compiled call. The policy samples its actions, as in training
+    and in every evaluation of the protocol; `deterministic` takes the distribution's mode instead."""
     from sfl_cli import envs
 
     level_ids = np.asarray(level_ids, np.uint32)
     count = len(level_ids)
     copies = 1 if envs.make(env_name).meta_rl else episodes
     size = chunk_size(count, copies, num_agents_of(env_params))
-    run = _chunk_fn(module, env_name, env_params, episodes)
+    run = _chunk_fn(module, env_name, env_params, episodes, deterministic)
     success, returns = np.zeros(count), np.zeros(count)
     for start in range(0, count, size):
         rows = np.minimum(np.arange(start, start + size), count - 1)  # the last chunk padded with its last level
