@@ -252,7 +252,18 @@ record_time() {
   commit_files "$current's CPU time" "$plots/laptop-cpu-time.log"
   current=""
 }
-trap '[ -z "$current" ] || save_state "$current"; record_time ", interrupted"' EXIT
+# wait_for_training: until no `sfl train` of this process group runs, at most 10 minutes. A signal to the group
+# reaches `sfl train` too, which checkpoints at its next update boundary and says "interrupted" in its status,
+# after `sfl sweep` has exited: the state saved then is that checkpoint.
+wait_for_training() {
+  local group i
+  group=$(ps -o pgid= -p $$ | tr -d ' ')
+  for i in $(seq 600); do
+    pgrep -g "$group" -f "sfl_cli train" > /dev/null || return 0
+    sleep 1
+  done
+}
+trap '[ -z "$current" ] || { wait_for_training; save_state "$current"; }; record_time ", interrupted"' EXIT
 trap 'exit 143' TERM INT
 for name in "${groups[@]}"; do
   say "group $name; results in $out, figures in $plots/laptop-$name-{steps,time}"
