@@ -14,6 +14,7 @@ from script_support import ROOT, load_script
 README = ROOT / "plots" / "README.md"
 tables = load_script("experiments/laptop/tables.py", "laptop_tables")
 training_state = load_script("experiments/laptop/state.py", "laptop_state")
+hardest_levels = load_script("experiments/laptop/hardest_levels.py", "laptop_hardest_levels")
 
 
 # The tables plots/README.md shows of each group whose pipeline has finished (its time table's report.json).
@@ -207,6 +208,39 @@ def test_difficulty_table_by_hand(tmp_path):
     assert tables.make("laptop-toy/difficulty", tmp_path).splitlines()[2:] == [
         "| 25walls | —, — | 0.010 | 0.040 | -0.100 [-0.200, +0.000] | — | +0.000 | — |",
         "| 60walls | 20 M, 40m | 0.150 | 0.040 | +0.200 [+0.100, +0.300] | — | +0.000 | — |"]
+
+
+def test_hardest_levels_by_hand(tmp_path):
+    """Pass-A success per run (mean over seeds) in quantile bins of the shortest path, and the levels no seed of any
+    run solved; pass B and levels without a path (unsolvable) are left out. Worked out by hand."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    results = tmp_path / "results"
+    results.mkdir()
+    pq.write_table(pa.table({"level_id": [0, 1, 2, 3, 4], "shortest_path": pa.array([1.0, 2.0, 3.0, 4.0, None])}),
+                   tmp_path / "levels.parquet")
+    rows = []
+    for run, seed, successes in (("out/steps/toy-sfl", 0, [1.0, 0.5, 0.0, 0.0, 0.0]),
+                                 ("out/steps/toy-sfl", 1, [1.0, 0.0, 0.5, 0.0, 0.0]),
+                                 ("out/steps/toy-dr", 0, [0.5, 0.5, 0.0, 0.0, 1.0])):
+        rows += [(run, run.rsplit("-", 1)[1], seed, "A", level, success) for level, success in enumerate(successes)]
+    rows.append(("out/steps/toy-sfl", "sfl", 0, "B", 3, 1.0))  # pass B measures the worst again: not a ranking
+    columns = ["run", "method", "seed", "pass", "level_id", "success"]
+    pq.write_table(pa.table({name: [row[i] for row in rows] for i, name in enumerate(columns)}),
+                   results / "per_level.parquet")
+    (results / "cvar.json").write_text(json.dumps({"levels": str(tmp_path / "levels.parquet")}))
+    data = hardest_levels.hardest(results, bins=2)
+    assert data["num_levels"] == 4
+    assert [(b["low"], b["high"], b["levels"], b["unsolved_fraction"]) for b in data["bins"]] == [
+        (1.0, 2.5, 2, 0.0), (2.5, 4.0, 2, 0.5)]
+    assert [(run["method"], run["success"]) for run in data["runs"]] == [("sfl", [0.625, 0.125]), ("dr", [0.5, 0.0])]
+    assert data["unsolved"] == {"levels": 1, "fraction": 0.25, "shortest_path_mean": 4.0, "shortest_path_mean_all": 2.5}
+    write(tmp_path / "laptop-toy-steps", "steps-toy-hardest.json", data)
+    assert tables.make("laptop-toy-steps/hardest", tmp_path).splitlines() == [
+        "| shortest path | levels | solved by no run | sfl | dr |", "| --- | --- | --- | --- | --- |",
+        "| [1, 2.5) | 2 | 0.000 | 0.625 | 0.500 |", "| [2.5, 4] | 2 | 0.500 | 0.125 | 0.000 |"]
+    assert hardest_levels.main([str(tmp_path / "nowhere")]) == 2  # no results: one line, no traceback
 
 
 def _files(root: Path) -> dict[str, str]:

@@ -359,10 +359,24 @@ def policy_spread(directory: Path) -> str:
     return _table(["seed", "log-std (v, ω)", "success, sampled actions", "success, mean action"], rows)
 
 
+def hardest(directory: Path) -> str:
+    """Success by quantile bin of the levels' shortest path, per run, at the whole budget, with the share of each
+    bin's levels that no seed of any run solved in any episode (hardest_levels.py)."""
+    group, table = _parts(directory)
+    data = _load(directory, f"{table}-{group}-hardest.json")
+    last = len(data["bins"]) - 1
+    rows = [[f"[{bin_['low']:g}, {bin_['high']:g}{']' if b == last else ')'}", bin_["levels"],
+             f"{bin_['unsolved_fraction']:.3f}", *(f"{run['success'][b]:.3f}" for run in data["runs"])]
+            for b, bin_ in enumerate(data["bins"])]
+    return _table([data["feature"].replace("_", " "), "levels", "solved by no run",
+                   *(_method(run["run"], group) for run in data["runs"])], rows)
+
+
 KINDS = {"ledger": ledger, "cvar": cvar, "cvar-difference": cvar_difference, "easy-cvar": easy_cvar,
          "easy-cvar-difference": easy_cvar_difference, "dominate": dominate, "test-set": test_set,
          "buffers": buffers, "score-analysis": score_analysis, "budgets": budgets, "distribution": distribution,
-         "claims": claims, "difficulty": difficulty, "policy-spread": policy_spread}
+         "claims": claims, "difficulty": difficulty, "policy-spread": policy_spread,
+         "hardest": hardest}
 
 
 def make(name: str, plots: Path = PLOTS) -> str:
