@@ -422,10 +422,33 @@ methods = ["dr", "sfl"]\nupdates = 40\nstep_budget = 1000\nmatch_steps = "{env}-
     assert spent("steps-0.5", "minigrid-sfl") == (500, 550) and spent("steps", "minigrid-sfl") == (1000, 1400)
     assert spent("steps-0.5", "minigrid-dr") == (550, 600) and spent("steps", "minigrid-dr") == (1400, 1400)
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 2
+    # Doubled, both grow: their copies move (the old wholes are the new halves) and DR waits for SFL's new whole,
+    # 2,250 (SFL's update 9 refreshes), to stop at the first update past it. DR alone cannot grow: its stops are SFL's.
     grown = spec.read_text().replace("step_budget = 1000", "step_budget = 2000")
     spec.write_text(grown)
+    code, _, err = run_cli("sweep", spec, "--only", "method=dr", "--dry-run")
+    assert code == 1 and "run minigrid-dr of" in err and "its budgets grow with minigrid-sfl's: grow both" in err
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 0 and "minigrid-dr: waits for minigrid-sfl's steps copy (match_steps)" in out
+    assert "minigrid-dr: budgets grow (step_budget: 1000 -> 2000); snapshots steps-0.5 -> earlier/steps-500, " \
+        "steps -> steps-0.5" in err
+    assert run_cli("sweep", spec)[0] == 0
+    assert spent("steps-0.5", "minigrid-sfl") == (1000, 1400) and spent("steps", "minigrid-sfl") == (2000, 2250)
+    assert spent("steps-0.5", "minigrid-dr") == (1400, 1400) and spent("steps", "minigrid-dr") == (2250, 2300)
+    assert spent("earlier/steps-500", "minigrid-dr") == (550, 600)
+    # x1.5 more: DR is past the new half (1,500) where it holds no copy, and where that stop lies is SFL's to say
+    spec.write_text(grown.replace("step_budget = 2000", "step_budget = 3000"))
     code, _, err = run_cli("sweep", spec)
-    assert code == 1 and "stops where minigrid-sfl stopped (match_steps), and such a run's budgets cannot grow" in err
+    assert code == 1 and "minigrid-dr" in err and "has trained past the new steps stop at 1500 where it holds no copy" in err
+    assert spent("steps", "minigrid-sfl") == (2000, 2250)  # refused before anything moved
+    # DR found past a stop it takes from SFL without having stopped there (its copy gone, its last stop another one)
+    spec.write_text(grown)
+    shutil.rmtree(exp / "steps" / "minigrid-dr")
+    status_path = exp / "runs" / "minigrid-dr" / "status.json"
+    status_path.write_text(json.dumps({**json.loads(status_path.read_text()), "step_budget": 1400}))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 1 and "minigrid-dr" in err and "is at 2300 env steps, past the steps stop it takes from minigrid-sfl " \
+        "(2250, match_steps) without having stopped there" in err.replace("\n", "")
     for wrong, problem in (('"{env}-ppo"', "names no run of the sweep"), ('"{env}-{method}"', None)):
         spec.write_text(text.replace('"{env}-sfl"', wrong).replace("{out}", str(tmp_path / "other")))
         if problem is None:  # every run its own: nothing to match

@@ -61,6 +61,13 @@ def record(sweep: Sweep, write: bool = True, chosen: list[Run] | None = None) ->
                                f"restore the spec, name the changed run differently, or give another --out")
             if chosen_names is None or run.name in chosen_names:
                 growths[run.name] = grown
+    by_name = {run.name: run for run in sweep.runs}
+    for name in growths:  # a matching run's step stops are its leader's copies: they must have moved with its own
+        leader = by_name[name].match_steps
+        if leader is not None and leader not in growths and (stored.get(leader) or {}).get("step_budget") != \
+                by_name[name].step_budget:
+            raise SflError(f"run {name} of {sweep.out} stops where {leader} stopped (match_steps), and its budgets grow "
+                           f"with {leader}'s: grow both in one sweep (add --only name={leader}), or {leader} first")
     if write:
         moves = [(source, target) for grown in growths.values() for source, target in grown.moves]
         rewinds = [(grown.rewind[1], str(run_dir(Path("."), name))) for name, grown in growths.items()
@@ -119,6 +126,11 @@ class Growth:
     # will be), both relative to EXP; ("", "") to start again; None: it continues from where it is.
     rewind: tuple[str, str] | None = None
 
+    def copies(self) -> dict[str, str]:
+        """{snapshot label the run will hold: where that copy is now} (its moves carried out)."""
+        now = {target.rsplit("/", 1)[0]: source.rsplit("/", 1)[0] for source, target in self.moves}
+        return {label: now.get(label, label) for label in self.labels}
+
     def describe(self) -> str:
         moved = ", ".join(f"{source.rsplit('/', 1)[0]} -> {target.rsplit('/', 1)[0]}" for source, target in self.moves)
         text = f"{self.name}: budgets grow ({'; '.join(self.changes)})" + (f"; snapshots {moved}" if moved else "")
@@ -138,9 +150,6 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
     new, before = run.record(), Run.from_record(old)
     if any(old.get(key) != new.get(key) for key in {*old, *new} - {"step_budget", "time_budget"}):
         return None
-    if run.match_steps is not None:
-        raise SflError(f"run {run.name} of {out} stops where {run.match_steps} stopped (match_steps), and such a run's "
-                       f"budgets cannot grow: give the grown runs other names, or another --out")
     for kind in BUDGET_KINDS:
         was, grown = before.budget(kind), run.budget(kind)
         if (was is None) != (grown is None) or (was is not None and grown < was):
@@ -174,11 +183,24 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
     passed = [(kind, fraction * run.budget(kind)) for label, kind, fraction in run.stops()
               if label not in labels and _reached(spent[kind], fraction * run.budget(kind))]
     rewind = None
+    if passed and run.match_steps is not None:
+        # Its step stops are the matched run's spends, known only once that run has trained to them: going back
+        # to a copy before them is not something it can tell. (Grown x2, the old stops are the new ones.)
+        kind, amount = passed[0]
+        raise SflError(f"run {run.name} of {out} stops where {run.match_steps} stopped (match_steps), and it has "
+                       f"trained past the new {kind} stop at {amount:g} where it holds no copy: such a run grows only to "
+                       f"stops it has not passed (x2 or x4 of [0.25, 0.5, 1]), or give it another name or --out")
     if passed:
         earlier = [(copy.get("updates_done", 0), where, moved) for copy, where, moved in copies
                    if not any(_reached(_spent(copy)[kind], stop) for kind, stop in passed)]
         rewind = max(earlier)[1:] if earlier else ("", "")
     return Growth(run.name, tuple(changes), tuple(moves), frozenset(labels), rewind)
+
+
+def _stopped_at(status: dict, steps: float) -> bool:
+    """Whether a run's last `sfl train` was stopped by a step budget of `steps` (at the update boundary nearest it)."""
+    return status.get("step_budget") is not None and round(status["step_budget"]) == round(steps) and \
+        "steps" in runs.budgets_met(status)
 
 
 def _spent(status: dict) -> dict[str, float]:
@@ -260,11 +282,18 @@ def snapshot_path(out: Path, kind: str, name: str) -> Path:
     return Path(out) / kind / name
 
 
-def stop_amount(out: Path, run: Run, kind: str, fraction: float) -> float | None:
+def stop_amount(out: Path, run: Run, kind: str, fraction: float, matched: dict[str, str] | None = None
+                ) -> float | None:
     """Where the run stops for a budget kind at a fraction of it: that fraction of the budget, or for the steps
-    of a run with `match_steps`, the total env steps of the matched run's copy there (None: not made yet)."""
+    of a run with `match_steps`, the total env steps of the matched run's copy there (None: not made yet).
+    `matched`: the matched run's growth not yet carried out, {snapshot label: where that copy is now}."""
     if kind == "steps" and run.match_steps is not None:
-        copy = snapshot_path(out, snapshot_label(kind, fraction), run.match_steps) / runs.STATUS
+        label = snapshot_label(kind, fraction)
+        if matched is not None:
+            if label not in matched:
+                return None
+            label = matched[label]
+        copy = snapshot_path(out, label, run.match_steps) / runs.STATUS
         return runs.read_json(copy).get("total_env_steps") if copy.exists() else None
     return fraction * run.budget(kind)
 
@@ -274,20 +303,21 @@ def _waits(run: Run, label: str) -> tuple[None, str]:
 
 
 def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None = None,
-              rewind: tuple[str, str] | None = None) -> tuple[list[str] | None, str] | None:
+              rewind: tuple[str, str] | None = None, matched: dict[str, str] | None = None
+              ) -> tuple[list[str] | None, str] | None:
     """The `sfl train` arguments the run needs next (and why), or None when it is done; the arguments are None
     while the run waits for a copy of the run it matches (`match_steps`) to know where it stops. Acting, it
     first removes a run killed before its first checkpoint and takes the snapshot of a budget just reached
     (`snapshots`); with act=False it only says what it would do. `held`: the snapshot directories the run
     will hold (a growth not yet carried out, `Growth.labels`) instead of those it holds, and `rewind` the
-    snapshot it will go back to (`Growth.rewind`)."""
+    snapshot it will go back to (`Growth.rewind`); `matched` that of the run it matches (`Growth.copies`)."""
     directory = run_dir(out, run)
     state = directory if rewind is None else out / rewind[0] if rewind[0] else None  # None: it starts again
 
     def start(why: str):
         if run.match_steps is None:
             return run.train_args(directory), why
-        steps = stop_amount(out, run, "steps", run.snapshots[0])  # match_steps: a step budget and snapshots
+        steps = stop_amount(out, run, "steps", run.snapshots[0], matched)  # match_steps: a step budget and snapshots
         return _waits(run, snapshot_label("steps", run.snapshots[0])) if steps is None else (
             run.train_args(directory, steps), why)
 
@@ -314,8 +344,12 @@ def next_step(run: Run, out: Path, act: bool = True, held: frozenset[str] | None
     for label, kind, fraction in run.stops():
         if (label in held) if held is not None else snapshot_path(out, label, run.name).exists():
             continue
-        amount = stop_amount(out, run, kind, fraction)
+        amount = stop_amount(out, run, kind, fraction, matched)
         if reason == "updates" or (amount is not None and _reached(spent[kind], amount)):
+            if kind == "steps" and run.match_steps is not None and reason != "updates" and not _stopped_at(status, amount):
+                raise SflError(f"run {run.name} of {out} is at {spent[kind]:g} env steps, past the {label} stop it takes "
+                               f"from {run.match_steps} ({amount:g}, match_steps) without having stopped there: give it "
+                               f"another name or --out to train it again")
             if act:
                 snapshot(directory, snapshot_path(out, label, run.name))
         elif kind not in pending:
@@ -357,9 +391,9 @@ def plan(sweep: Sweep, chosen: list[Run] | None = None, growths: dict[str, Growt
     nothing; `growths` (`record`'s) as if carried out."""
     steps = []
     for run in sweep.runs if chosen is None else chosen:
-        grown = (growths or {}).get(run.name)
+        grown, leader = (growths or {}).get(run.name), (growths or {}).get(run.match_steps)
         steps.append((run, next_step(run, sweep.out, act=False, held=grown and grown.labels,
-                                     rewind=grown and grown.rewind)))
+                                     rewind=grown and grown.rewind, matched=leader and leader.copies())))
     return steps
 
 
