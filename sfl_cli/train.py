@@ -487,7 +487,7 @@ def _run(config: dict, run_dir: Path, resume: bool, on_update, log, stopper: Gra
         return bool(budgets_met())
 
     def interrupted() -> bool:
-        return distributed.any_host(stopper.signal is not None)
+        return distributed.any_host(stopper.requested())
 
     # Only a resumed run can be out of budget here: nothing of this session counted yet.
     stop = distributed.agree(out_of_budget()) or interrupted()

@@ -5,8 +5,8 @@ checkpoint.msgpack, status.json), 100 env steps and 1 s of wall time per update,
     fake_train.py train --resume DIR [--step-budget 0] [--time-budget '']
 
 FAKE_SLEEP=S: S seconds per update. FAKE_REFRESH=METHOD:EVERY:STEPS: a run of METHOD takes STEPS more env steps at
-updates 1, 1 + EVERY, ... (SFL's refresh). SIGTERM: stop after the update, status "interrupted", exit 75 (as `sfl train`
-does). FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
+updates 1, 1 + EVERY, ... (SFL's refresh). SIGTERM, or the process SFL_STOP_WITH_PARENT names no longer its parent: stop
+after the update, status "interrupted", exit 75 (as `sfl train` does). FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
 checkpoint and status "running", as a kill does."""
 
 import json
@@ -56,8 +56,9 @@ def save(state):
 
 stop = []
 signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+parent = os.environ.get("SFL_STOP_WITH_PARENT")
 while True:
-    if stop:
+    if stop or (parent is not None and os.getppid() != int(parent)):
         save("interrupted")
         sys.exit(75)
     budget, limit = status["step_budget"], seconds(status["time_budget"])

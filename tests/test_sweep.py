@@ -284,6 +284,36 @@ updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
     assert [row["job_id"] for row in rows] == [job["job_id"] for job in submitted]
 
 
+def test_a_killed_sweep_leaves_no_trainer_running_and_the_next_sweep_resumes_the_run(tmp_path, run_cli, fake_train,
+                                                                                   monkeypatch):
+    """`sfl sweep` killed on its own (SIGKILL: no handler runs): the `sfl train` it started sees its parent gone
+    (stopping.PARENT_ENV) and stops at its next update boundary with a checkpoint, state interrupted, instead of
+    training on unwatched; the next sweep resumes the run to its end."""
+    monkeypatch.setenv("FAKE_SLEEP", "0.1")
+    spec = write(tmp_path, """[sweep]\nout = "{out}"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nupdates = 30\n""")
+    driver = ("import sys; from sfl_cli import sweep; sweep.RunJob.program = sys.argv[2:]; "
+              "from sfl_cli.cli import main; sys.argv = ['sfl', 'sweep', sys.argv[1]]; main()")
+    sweeping = subprocess.Popen([sys.executable, "-c", driver, str(spec), *FAKE], cwd=Path(__file__).parents[1],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    status = tmp_path / "exp" / "runs" / "minigrid-dr" / "status.json"
+    deadline = time.monotonic() + 60
+    while not (status.exists() and json.loads(status.read_text())["updates_done"] >= 2):
+        assert time.monotonic() < deadline and sweeping.poll() is None, "the sweep did not start its run"
+        time.sleep(0.05)
+    sweeping.kill()
+    sweeping.wait()
+    deadline = time.monotonic() + 30
+    while json.loads(status.read_text())["state"] != "interrupted":
+        assert time.monotonic() < deadline, "the trainer went on after its sweep was killed"
+        time.sleep(0.05)
+    stopped_at = json.loads(status.read_text())["updates_done"]
+    time.sleep(0.5)
+    assert 2 <= stopped_at < 30 and json.loads(status.read_text())["updates_done"] == stopped_at  # it has ended
+    assert run_cli("sweep", spec)[0] == 0
+    assert json.loads(status.read_text())["state"] == "finished"
+    assert "# resume (interrupted): sfl train --resume" in sweeps.log_path(tmp_path / "exp", "minigrid-dr").read_text()
+
+
 def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):
     # 100 env steps and 1 s per update. Budgets 400 steps / 6 s with snapshots at ½: copies at updates 2, 3, 4, 6.
     # Doubled (800 / 12 s), the old whole copies are the new halves, the old halves sit at no fraction (earlier/),

@@ -107,6 +107,21 @@ def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(
     assert [r["loss"] for r in parts] == [r["loss"] for r in whole] and len(parts) == 4
 
 
+def test_a_run_started_by_a_sweep_stops_once_the_sweep_has_ended(monkeypatch):
+    """PARENT_ENV names the process that started the trainer (`sfl sweep` sets it): while that is the parent, no
+    stop; once it is not (the sweep ended, the trainer was adopted), a stop as for SIGTERM (exit code 143)."""
+    monkeypatch.setenv(stopping.PARENT_ENV, str(os.getppid()))
+    with stopping.GracefulStop() as stopper:
+        assert not stopper.requested() and stopper.signal is None
+    monkeypatch.setenv(stopping.PARENT_ENV, str(os.getpid()))  # this process is not its own parent
+    with stopping.GracefulStop() as stopper:
+        assert stopper.requested() and stopper.signal == stopping.PARENT_ENDED
+    monkeypatch.delenv(stopping.PARENT_ENV)
+    with stopping.GracefulStop() as stopper:
+        assert not stopper.requested()
+    assert stopping.exit_code({"state": "interrupted", "signal": stopping.PARENT_ENDED}) == 143
+
+
 def test_a_second_signal_is_left_to_the_system():
     """After the first SIGTERM or SIGINT both signals take the system's default action (the process ends at
     once: a test cannot let it happen in-process), and the previous handlers come back afterwards."""

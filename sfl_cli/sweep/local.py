@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from sfl_cli import config as configuration, runs
+from sfl_cli import config as configuration, runs, stopping
 from sfl_cli.errors import SflError
 from sfl_cli.sweep.experiment import log_path, next_step, run_dir
 from sfl_cli.sweep.spec import Run, Sweep, command_line
@@ -69,8 +69,11 @@ class RunJob:
                 # process acts on it (`checkpoint`), so the child ignores it (and is sent SIGTERM instead).
                 # (A job on SLURM runs in one thread; the local executor's threads start no preexec_fn.)
                 on_slurm = "SLURM_JOB_ID" in os.environ
+                # If this process ends (stopped, killed), the trainer stops at its next update boundary with a
+                # checkpoint rather than train on unwatched (stopping.PARENT_ENV).
+                env = {**(os.environ if self.env is None else self.env), stopping.PARENT_ENV: str(os.getpid())}
                 self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
-                                               env=self.env, preexec_fn=_ignore_usr2 if on_slurm else None)
+                                               env=env, preexec_fn=_ignore_usr2 if on_slurm else None)
                 code = self._child.wait()
                 self._child = None
             if code != 0:
