@@ -148,6 +148,10 @@ def test_the_quick_pipeline_runs_end_to_end(tmp_path):
     assert spread["num_levels"] == 40 and sorted(spread["seeds"]) == ["0", "1", "2"]
     assert all(len(row["log_std"]) == 2 and 0 <= row["success_mean_action"] <= 1 for row in spread["seeds"].values())
     assert tables.make(f"laptop-{group}-steps/policy-spread", plots).count("\n") == 2 + 3
+    for table in ("steps", "time"):  # which levels bound success, at the whole budgets
+        hardest = json.loads((plots / f"laptop-{group}-{table}" / "data" / f"{table}-{group}-hardest.json").read_text())
+        assert sum(bin_["levels"] for bin_ in hardest["bins"]) == hardest["num_levels"] == 40
+        assert [run["method"] for run in hardest["runs"]] == ["sfl", "dr", "plr"]  # SFL first, as every comparison
     assert (plots / f"laptop-{group}-budgets.png").stat().st_size > 10_000
     assert "jaxnav-fill0.3 wall" in (plots / "laptop-cpu-time.log").read_text()
     # The training state: every run and snapshot, only the runs' checkpoints. On a new experiment directory (a

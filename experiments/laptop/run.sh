@@ -20,6 +20,7 @@
 #   TABLE-FRACTION-GROUP-cvar.json   CVaR and mean success with 95 % intervals, SFL against each method, at
 #                       each budget fraction, on the shipped level set of the distribution trained on
 #   TABLE-GROUP-{dominate,test-set,buffers,curves-*}.json and report.json at the whole budgets
+#   TABLE-GROUP-hardest.json  success by quartile of the levels' shortest path (hardest_levels.py)
 #   GROUP-policy-spread.json  JaxNav: DR's log-std and its success acting on samples and on the mean
 # and PLOTS/laptop-GROUP-budgets.png (SFL − DR and SFL − PLR at CVaR@10 % and the mean, by budget).
 # Every output is skipped when it exists, so the pipeline runs in parts, on different days: commit PLOTS
@@ -160,6 +161,10 @@ print(json.dumps(status, indent=1))' "$name" > "$copy"
   once "$figures/data/$label-$group-cvar.json" sfl cvar "${runs[@]}" "${common[@]}" --compare "${runs[0]}" --json \
     "${cvar_plot[@]}" --out "$out/results/$label-$group-cvar"
   [ "$fraction" = 1 ] || return 0
+  # Which levels bound success: by quartile of the shortest path (from the per-level results just written)
+  if [ -s "$out/results/$label-$group-cvar/per_level.parquet" ]; then
+    once "$figures/data/$table-$group-hardest.json" "$python" "$here/hardest_levels.py" "$out/results/$label-$group-cvar"
+  fi
   once "$figures/data/$table-$group-dominate.json" sfl dominate "${runs[@]}" "${common[@]}" --json \
     --plot "$figures/dominate.png"
   once "$figures/data/$table-$group-test-set.json" sfl eval "${runs[@]}" --episodes "$eval_episodes" --ci 95 --json \
