@@ -2,7 +2,7 @@
 
     python benchmarks/bench_methods.py [--env jaxnav] [--updates 30] [--methods dr,sfl,plr,...] [--json]
 
-Each method runs `sfl train`'s program (`train.run`, the cpu preset, 1 seed, no test-set evaluation)
+Each method runs `sfl train`'s program (`host_loop.run`, the cpu preset, 1 seed, no test-set evaluation)
 for `--updates` updates in a temporary run directory. Its rate is env steps per second of wall time
 over the updates after the first two (compilation excluded), refreshes included: total env steps /
 total (update + refresh) time. PLR-family cpu presets roll out longer (their env's `presets["cpu:plr"]`), so they
@@ -19,7 +19,7 @@ import time
 
 import jax
 
-from sfl_cli import config as configuration, curricula, plan, runs, train
+from sfl_cli import config as configuration, curricula, host_loop, plan, runs, train
 
 
 def measure(env: str, method: str, updates: int) -> dict:
@@ -28,7 +28,7 @@ def measure(env: str, method: str, updates: int) -> dict:
     with tempfile.TemporaryDirectory() as run_dir:
         runs.create(run_dir, config)
         started = time.perf_counter()
-        train.run(config, run_dir, log=lambda text: None)
+        host_loop.run(config, run_dir, log=lambda text: None)
         wall = time.perf_counter() - started
         rows = runs.read_metrics(run_dir)[2:]
     seconds = sum(row["time_update"] + row["time_refresh"] for row in rows)

@@ -1,6 +1,6 @@
 """The compute ledger of a run (docs/train.md, "The compute ledger"): cumulative env steps of training, scoring
 and evaluation rollouts, and training wall time without compilation, over every session of the run.
-`train.run` keeps one, writes its counters into every metrics row and status.json, saves it with each
+`host_loop.run` keeps one, writes its counters into every metrics row and status.json, saves it with each
 checkpoint and stops on its budgets."""
 
 from __future__ import annotations

@@ -296,7 +296,7 @@ def load_params(run_dir, seed: int, template):
 
 
 def save_checkpoint(run_dir, states, update: int, ledger: dict | None = None) -> None:
-    """The train states at `update`, with the compute ledger's counters at that point (`train.run`)."""
+    """The train states at `update`, with the compute ledger's counters at that point (`host_loop.run`)."""
     data = {"update": update, "states": states}
     if ledger is not None:
         data["ledger"] = {key: np.asarray(value) for key, value in ledger.items()}

@@ -127,6 +127,6 @@ def test_the_checks_see_a_circle_and_an_upward_import():
     assert [layer_of(file, table) for file in ("pkg/a.py", "pkg/inner/b.py", "pkg/c.py", "other.py")] == [2, 1, 0, None]
     # the real graph reads imports made inside functions too (plugins' lazy loading is by strings, not imports)
     real = imports()
-    assert "sfl_cli/train.py" in real["sfl_cli/cli/training.py"]  # imported inside `train`
+    assert "sfl_cli/host_loop.py" in real["sfl_cli/cli/training.py"]  # imported inside `_train`
     assert "sfl_cli/plugins.py" in real["sfl_cli/envs/__init__.py"]
     assert all(not target.startswith("sfl_cli/envs/") for target in real["sfl_cli/agents/networks.py"])

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from sfl_cli import curricula, plan, runs, train
+from sfl_cli import curricula, host_loop, plan, runs, train
 from sfl_cli.agents import ppo
 from train_support import tiny, tiny_cli_sets
 
@@ -41,13 +41,13 @@ def test_resumed_counters_continue_and_budgets_count_no_compilation(tmp_path):
     # 1 ms of training wall time is far less than the compilation: the run still trains, then stops.
     stopped = {**config, "run": {**config["run"], "time_budget": "0.001s"}}
     runs.create(tmp_path / "parts", stopped)
-    status = train.run(stopped, tmp_path / "parts", log=lambda text: None)
+    status = host_loop.run(stopped, tmp_path / "parts", log=lambda text: None)
     assert status["state"] == "stopped" and status["updates_done"] == 1 and status["compile_seconds"] > 0.001
     first_wall = status["wall_seconds"]
     # The same budget on resume: the run has used it up, so it trains nothing more.
-    status = train.run(stopped, tmp_path / "parts", resume=True, log=lambda text: None)
+    status = host_loop.run(stopped, tmp_path / "parts", resume=True, log=lambda text: None)
     assert status["updates_done"] == 1 and status["wall_seconds"] >= first_wall
-    status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
+    status = host_loop.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
     assert status["state"] == "finished" and status["wall_seconds"] >= first_wall
     parts, whole = runs.read_metrics(tmp_path / "parts"), runs.read_metrics(train_tiny_once(tmp_path / "whole", config))
     for key in ("train_env_steps", "scoring_env_steps", "eval_env_steps", "total_env_steps", "loss"):
@@ -69,7 +69,7 @@ def test_a_restored_ledger_counts_on():
 
 def train_tiny_once(run_dir, config):
     runs.create(run_dir, config)
-    train.run(config, run_dir, log=lambda text: None)
+    host_loop.run(config, run_dir, log=lambda text: None)
     return run_dir
 
 
@@ -81,18 +81,18 @@ def test_step_budget_stops_at_the_update_boundary_nearest_it(tmp_path):
     for budget, updates, total in ((2 * TRAIN_STEPS + 17, 3, 96), (2 * TRAIN_STEPS + 15, 2, 64)):
         config = tiny("minigrid", "dr", **{"run.step_budget": budget})
         runs.create(tmp_path / str(budget), config)
-        status = train.run(config, tmp_path / str(budget), log=lambda text: None)
+        status = host_loop.run(config, tmp_path / str(budget), log=lambda text: None)
         assert (status["state"], status["updates_done"], status["total_env_steps"]) == ("stopped", updates, total)
         assert status["budgets_met"] == ["steps"] and runs.stopped_by(status) == "step budget"
         assert json.loads((tmp_path / str(budget) / runs.CONFIG).read_text())["run"]["step_budget"] == budget
     config = tiny("minigrid", "sfl", **{"run.step_budget": 200})
     runs.create(tmp_path / "sfl", config)
-    status = train.run(config, tmp_path / "sfl", log=lambda text: None)
+    status = host_loop.run(config, tmp_path / "sfl", log=lambda text: None)
     assert (status["updates_done"], status["total_env_steps"], status["budgets_met"]) == (2, 160, ["steps"])
-    status = train.run(config, tmp_path / "sfl", resume=True, log=lambda text: None)
+    status = host_loop.run(config, tmp_path / "sfl", resume=True, log=lambda text: None)
     assert (status["state"], status["updates_done"], runs.stopped_by(status)) == ("stopped", 2, "step budget")
     grown = plan.resume_config(tmp_path / "sfl", step_budget=300)
-    status = train.run(grown, tmp_path / "sfl", resume=True, log=lambda text: None)
+    status = host_loop.run(grown, tmp_path / "sfl", resume=True, log=lambda text: None)
     assert (status["updates_done"], status["total_env_steps"], status["step_budget"]) == (3, 288, 300)
 
 

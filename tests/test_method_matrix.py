@@ -7,7 +7,7 @@ JaxNav (test_plr.py)."""
 import numpy as np
 import pytest
 
-from sfl_cli import config as configuration, levelsets, runs, train
+from sfl_cli import config as configuration, host_loop, levelsets, runs
 from test_plr import tiny_overrides
 
 
@@ -17,7 +17,7 @@ from test_plr import tiny_overrides
 def test_every_method_trains_and_saves_its_scored_buffer(tmp_path, env, method):
     config = configuration.resolve(env, method, "cpu", None, tiny_overrides(env, method))
     runs.create(tmp_path, config)
-    status = train.run(config, tmp_path, log=lambda text: None)
+    status = host_loop.run(config, tmp_path, log=lambda text: None)
     assert status["state"] == "finished"
     metrics = runs.read_metrics(tmp_path)
     assert [row["update"] for row in metrics] == [0, 1, 2, 3]

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from sfl_cli import config as configuration, levelsets, runs, stopping, train
+from sfl_cli import config as configuration, host_loop, levelsets, runs, stopping, train
 from train_support import final_params, tiny, tiny_cli_sets
 
 # Three of the six compile-heavy combinations run in the slow tier (`pytest -m slow`) to keep the suite
@@ -28,7 +28,7 @@ def test_run_directory(tmp_path, env, method):
     evaluates = method == "sfl" and env != "jaxnav-multi"  # one test-set evaluation per env suffices
     config = tiny(env, method, **({"eval.every": 2} if evaluates else {}))  # every: host-side, same program
     runs.create(tmp_path, config)
-    status = train.run(config, tmp_path, log=lambda text: None)
+    status = host_loop.run(config, tmp_path, log=lambda text: None)
     assert status["state"] == "finished" and status["updates_done"] == 4
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["ppo"] == config["ppo"] and {"jax", "flax", "sfl"} <= set(saved["versions"])
@@ -54,7 +54,7 @@ def test_seeds_in_one_program_equal_single_seed_runs(tmp_path, tiny_minigrid_run
     together = tiny("minigrid", "dr", seeds=2)  # the shared run's config (tests/conftest.py)
     single = tiny("minigrid", "dr", seed=1)  # the program of test_run_directory
     runs.create(tmp_path / "single", single)
-    train.run(single, tmp_path / "single", log=lambda text: None)
+    host_loop.run(single, tmp_path / "single", log=lambda text: None)
     a, b = final_params(tiny_minigrid_runs["dr"], together, 1), final_params(tmp_path / "single", single, 1)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
@@ -67,9 +67,9 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(tmp_path, tiny_minigrid
     whole_dir = tiny_minigrid_runs["sfl"]  # the uninterrupted run: this config, trained once (tests/conftest.py)
     stopped = {**config, "run": {**config["run"], "time_budget": "0.001s"}}  # stops after its first update
     runs.create(tmp_path / "parts", stopped)
-    status = train.run(stopped, tmp_path / "parts", log=lambda text: None)
+    status = host_loop.run(stopped, tmp_path / "parts", log=lambda text: None)
     assert status["state"] == "stopped" and status["updates_done"] == 1
-    status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
+    status = host_loop.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
     assert status["state"] == "finished"
     for x, y in zip(jax.tree.leaves(final_params(whole_dir, config, 0)),
                     jax.tree.leaves(final_params(tmp_path / "parts", config, 0))):
@@ -90,7 +90,7 @@ def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(
     before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     send = lambda done, total, row: os.kill(os.getpid(), signal.SIGTERM) if done == 2 else None
     told = []
-    status = train.run(config, tmp_path / "parts", on_update=send, log=told.append)
+    status = host_loop.run(config, tmp_path / "parts", on_update=send, log=told.append)
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
     assert status["state"] == "interrupted" and status["signal"] == "SIGTERM" and status["updates_done"] == 2
     assert stopping.exit_code(status) == 128 + signal.SIGTERM == 143
@@ -98,7 +98,7 @@ def test_sigterm_stops_with_a_checkpoint_and_resume_equals_an_uninterrupted_run(
     assert any("SIGTERM: stopped after 2 of 4 updates" in line and "--resume" in line for line in told), told
     assert [r["update"] for r in runs.read_metrics(tmp_path / "parts")] == [0, 1]
     assert (tmp_path / "parts" / runs.LOCK).read_text() == ""  # released
-    status = train.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
+    status = host_loop.run(config, tmp_path / "parts", resume=True, log=lambda text: None)
     assert status["state"] == "finished" and "signal" not in status and stopping.exit_code(status) == 0
     for x, y in zip(jax.tree.leaves(final_params(whole_dir, config, 0)),
                     jax.tree.leaves(final_params(tmp_path / "parts", config, 0))):
@@ -180,7 +180,7 @@ def test_sfl_train_sigterm_then_resume_equals_an_uninterrupted_run(run_cli, tmp_
 
     config = tiny("minigrid", "dr", **{"ppo.updates": 100000, "run.step_budget": (done + 2) * per_update})
     runs.create(tmp_path / "whole", config)
-    assert train.run(config, tmp_path / "whole", log=lambda text: None)["updates_done"] == done + 2
+    assert host_loop.run(config, tmp_path / "whole", log=lambda text: None)["updates_done"] == done + 2
     for x, y in zip(jax.tree.leaves(final_params(tmp_path / "whole", config, 0)),
                     jax.tree.leaves(final_params(run_dir, config, 0))):
         np.testing.assert_array_equal(x, y)

@@ -3,7 +3,7 @@
 import jax
 import numpy as np
 
-from sfl_cli import config as configuration, runs, train
+from sfl_cli import config as configuration, host_loop, runs, train
 
 TINY = {"ppo.num_envs": "4", "ppo.num_steps": "8", "ppo.updates": "4", "ppo.epochs": "1", "ppo.minibatches": "2",
         "sfl.num_levels": "8", "sfl.score_batch": "8", "sfl.buffer_size": "2", "sfl.rollout_steps": "12",
@@ -32,7 +32,7 @@ def tiny_cli_sets(env, method="dr"):
 def train_tiny(run_dir, env, method, **extra):
     config = tiny(env, method, **extra)
     runs.create(run_dir, config)
-    train.run(config, run_dir, log=lambda text: None)
+    host_loop.run(config, run_dir, log=lambda text: None)
     return run_dir
 
 

@@ -90,7 +90,6 @@ def train(
 
     from sfl_cli import config as configuration
     from sfl_cli import distributed, memory, plan, runs, stopping, trackers
-    from sfl_cli import train as training
 
     warnings = []  # the lines warned on stderr, for --json
     lowest = 0 if resume is not None else 1  # resuming, 0 removes the budget
@@ -173,8 +172,8 @@ def train(
 
 
 def _train(config: dict, run_dir: Path, resume: bool, say) -> dict:
-    """training.run with a progress bar on stderr."""
-    from sfl_cli import train as training
+    """host_loop.run with a progress bar on stderr."""
+    from sfl_cli import host_loop
 
     backends = config.get("trackers", {}).get("backends")
     logging = f", logging to {' and '.join(backends)}" if backends else ""
@@ -190,7 +189,7 @@ def _train(config: dict, run_dir: Path, resume: bool, say) -> dict:
                     f"return {row['mean_return']:.2f} · success {row['success_rate']:.2f}{test}")
             progress.update(task, completed=done, info=info)
 
-        return training.run(config, run_dir, resume=resume, on_update=on_update, log=say)
+        return host_loop.run(config, run_dir, resume=resume, on_update=on_update, log=say)
 
 
 MEMORY_ROWS = {"parameters": "parameters", "optimizer_state": "optimizer state (Adam)",
