@@ -98,10 +98,10 @@ def test_budget_table_and_figure_by_hand(tmp_path):
     write(tmp_path / f"laptop-{group}-steps", "distribution.json", {"unsolvable_fraction": 0.25, "unsolvable_draws": 2000})
     write(tmp_path / f"laptop-{group}-steps", f"steps-{group}-curves-total_env_steps.json", {"runs": [
         {"run": f"out/steps/{group}-dr", "metrics": {
-            "probe_learnability_mean": {"x": [10, 20, 40, 80], "mean": [0.1, 0.05, 0.03, 0.02]},
-            "probe_success_mean": {"x": [10, 20, 40, 80], "mean": [0.2, 0.5, 0.7, 0.75]}}}]})
+            "probe_learnability_mean": {"x": [10, 20, 40, 60, 80], "mean": [0.1, 0.05, 0.03, 0.025, 0.02]},
+            "probe_success_mean": {"x": [10, 20, 40, 60, 80], "mean": [0.2, 0.5, 0.7, 0.74, 0.75]}}}]})
     assert tables.make(f"laptop-{group}-steps/distribution", tmp_path).splitlines()[2] == \
-        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.700 → 0.750 |"  # ½ the steps: the first x ≥ 40
+        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.700 → 0.740 → 0.750 |"  # ½, ¾ the steps: the first x ≥ 40, ≥ 60
 
 
 @pytest.mark.slow

@@ -216,18 +216,19 @@ def _dr_curves(steps_directory: Path, group: str) -> dict:
 
 def distribution(directory: Path) -> str:
     """The level distribution: the unsolvable share of its plain draws, and DR's probe learnability (first and
-    last probe) and success (first, at half the steps and last probe: a plateau when the last two agree), mean
-    over seeds of the smoothed curves."""
+    last probe) and success (first, at ½ and ¾ of the steps, and last probe: a plateau when the last two
+    agree), mean over seeds of the smoothed curves."""
     group, _ = _parts(directory)
     drawn = _load(directory, "distribution.json")
     dr = _dr_curves(directory, group)
     learnability, success = dr["probe_learnability_mean"], dr["probe_success_mean"]
-    half = next(i for i, x in enumerate(success["x"]) if x >= success["x"][-1] / 2)
+    marks = [0] + [next(i for i, x in enumerate(success["x"]) if x >= success["x"][-1] * fraction)
+                   for fraction in (0.5, 0.75)] + [-1]
     cells = [f"{drawn['unsolvable_fraction']:.3f} of {drawn['unsolvable_draws']:,}",
              f"{learnability['mean'][0]:.3f} → {learnability['mean'][-1]:.3f}",
-             " → ".join(f"{success['mean'][i]:.3f}" for i in (0, half, -1))]
+             " → ".join(f"{success['mean'][i]:.3f}" for i in marks)]
     return _table(["unsolvable draws", "DR probe learnability (first → last)",
-                   "DR probe success (first → at ½ the steps → last)"], [cells])
+                   "DR probe success (first → at ½ and ¾ of the steps → last)"], [cells])
 
 
 def _verdict(stats: dict, null: float = 0.0) -> str:
