@@ -284,6 +284,36 @@ updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
     assert [row["job_id"] for row in rows] == [job["job_id"] for job in submitted]
 
 
+def test_a_killed_sweep_leaves_no_trainer_running_and_the_next_sweep_resumes_the_run(tmp_path, run_cli, fake_train,
+                                                                                   monkeypatch):
+    """`sfl sweep` killed on its own (SIGKILL: no handler runs): the `sfl train` it started sees its parent gone
+    (stopping.PARENT_ENV) and stops at its next update boundary with a checkpoint, state interrupted, instead of
+    training on unwatched; the next sweep resumes the run to its end."""
+    monkeypatch.setenv("FAKE_SLEEP", "0.1")
+    spec = write(tmp_path, """[sweep]\nout = "{out}"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nupdates = 30\n""")
+    driver = ("import sys; from sfl_cli import sweep; sweep.RunJob.program = sys.argv[2:]; "
+              "from sfl_cli.cli import main; sys.argv = ['sfl', 'sweep', sys.argv[1]]; main()")
+    sweeping = subprocess.Popen([sys.executable, "-c", driver, str(spec), *FAKE], cwd=Path(__file__).parents[1],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    status = tmp_path / "exp" / "runs" / "minigrid-dr" / "status.json"
+    deadline = time.monotonic() + 60
+    while not (status.exists() and json.loads(status.read_text())["updates_done"] >= 2):
+        assert time.monotonic() < deadline and sweeping.poll() is None, "the sweep did not start its run"
+        time.sleep(0.05)
+    sweeping.kill()
+    sweeping.wait()
+    deadline = time.monotonic() + 30
+    while json.loads(status.read_text())["state"] != "interrupted":
+        assert time.monotonic() < deadline, "the trainer went on after its sweep was killed"
+        time.sleep(0.05)
+    stopped_at = json.loads(status.read_text())["updates_done"]
+    time.sleep(0.5)
+    assert 2 <= stopped_at < 30 and json.loads(status.read_text())["updates_done"] == stopped_at  # it has ended
+    assert run_cli("sweep", spec)[0] == 0
+    assert json.loads(status.read_text())["state"] == "finished"
+    assert "# resume (interrupted): sfl train --resume" in sweeps.log_path(tmp_path / "exp", "minigrid-dr").read_text()
+
+
 def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):
     # 100 env steps and 1 s per update. Budgets 400 steps / 6 s with snapshots at ½: copies at updates 2, 3, 4, 6.
     # Doubled (800 / 12 s), the old whole copies are the new halves, the old halves sit at no fraction (earlier/),
@@ -422,10 +452,33 @@ methods = ["dr", "sfl"]\nupdates = 40\nstep_budget = 1000\nmatch_steps = "{env}-
     assert spent("steps-0.5", "minigrid-sfl") == (500, 550) and spent("steps", "minigrid-sfl") == (1000, 1400)
     assert spent("steps-0.5", "minigrid-dr") == (550, 600) and spent("steps", "minigrid-dr") == (1400, 1400)
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 2
+    # Doubled, both grow: their copies move (the old wholes are the new halves) and DR waits for SFL's new whole,
+    # 2,250 (SFL's update 9 refreshes), to stop at the first update past it. DR alone cannot grow: its stops are SFL's.
     grown = spec.read_text().replace("step_budget = 1000", "step_budget = 2000")
     spec.write_text(grown)
+    code, _, err = run_cli("sweep", spec, "--only", "method=dr", "--dry-run")
+    assert code == 1 and "run minigrid-dr of" in err and "its budgets grow with minigrid-sfl's: grow both" in err
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 0 and "minigrid-dr: waits for minigrid-sfl's steps copy (match_steps)" in out
+    assert "minigrid-dr: budgets grow (step_budget: 1000 -> 2000); snapshots steps-0.5 -> earlier/steps-500, " \
+        "steps -> steps-0.5" in err
+    assert run_cli("sweep", spec)[0] == 0
+    assert spent("steps-0.5", "minigrid-sfl") == (1000, 1400) and spent("steps", "minigrid-sfl") == (2000, 2250)
+    assert spent("steps-0.5", "minigrid-dr") == (1400, 1400) and spent("steps", "minigrid-dr") == (2250, 2300)
+    assert spent("earlier/steps-500", "minigrid-dr") == (550, 600)
+    # x1.5 more: DR is past the new half (1,500) where it holds no copy, and where that stop lies is SFL's to say
+    spec.write_text(grown.replace("step_budget = 2000", "step_budget = 3000"))
     code, _, err = run_cli("sweep", spec)
-    assert code == 1 and "stops where minigrid-sfl stopped (match_steps), and such a run's budgets cannot grow" in err
+    assert code == 1 and "minigrid-dr" in err and "has trained past the new steps stop at 1500 where it holds no copy" in err
+    assert spent("steps", "minigrid-sfl") == (2000, 2250)  # refused before anything moved
+    # DR found past a stop it takes from SFL without having stopped there (its copy gone, its last stop another one)
+    spec.write_text(grown)
+    shutil.rmtree(exp / "steps" / "minigrid-dr")
+    status_path = exp / "runs" / "minigrid-dr" / "status.json"
+    status_path.write_text(json.dumps({**json.loads(status_path.read_text()), "step_budget": 1400}))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 1 and "minigrid-dr" in err and "is at 2300 env steps, past the steps stop it takes from minigrid-sfl " \
+        "(2250, match_steps) without having stopped there" in err.replace("\n", "")
     for wrong, problem in (('"{env}-ppo"', "names no run of the sweep"), ('"{env}-{method}"', None)):
         spec.write_text(text.replace('"{env}-sfl"', wrong).replace("{out}", str(tmp_path / "other")))
         if problem is None:  # every run its own: nothing to match
