@@ -6,7 +6,8 @@ checkpoint.msgpack, status.json), 100 env steps and 1 s of wall time per update,
 
 FAKE_SLEEP=S: S seconds per update. FAKE_REFRESH=METHOD:EVERY:STEPS: a run of METHOD takes STEPS more env steps at
 updates 1, 1 + EVERY, ... (SFL's refresh). SIGTERM, or the process SFL_STOP_WITH_PARENT names no longer its parent: stop
-after the update, status "interrupted", exit 75 (as `sfl train` does). FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
+after the update with status "interrupted", as `sfl train` does, and exit 75 (a non-zero code; `sfl train`'s is 143).
+FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
 checkpoint and status "running", as a kill does."""
 
 import json
