@@ -5,8 +5,9 @@ checkpoint.msgpack, status.json), 100 env steps and 1 s of wall time per update,
     fake_train.py train --resume DIR [--step-budget 0] [--time-budget '']
 
 FAKE_SLEEP=S: S seconds per update. FAKE_REFRESH=METHOD:EVERY:STEPS: a run of METHOD takes STEPS more env steps at
-updates 1, 1 + EVERY, ... (SFL's refresh). SIGTERM, or the process SFL_STOP_WITH_PARENT names no longer its parent: stop
-after the update with status "interrupted", as `sfl train` does, and exit 75 (a non-zero code; `sfl train`'s is 143).
+updates 1, 1 + EVERY, ... (SFL's refresh). SIGTERM or SIGINT (counted in the status's `signals`), or the process
+SFL_STOP_WITH_PARENT names no longer its parent: stop after the update with status "interrupted", as `sfl train` does,
+and exit 75 (a non-zero code; `sfl train`'s is 143 or 130).
 FAKE_KILL_AT=U: die (exit 137) at update U of a run whose name is in FAKE_KILL (comma-separated), leaving a
 checkpoint and status "running", as a kill does."""
 
@@ -55,8 +56,9 @@ def save(state):
     os.replace(run / ".status.tmp", run / "status.json")  # atomic, as `sfl train` writes it
 
 
-stop = []
-signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+stop = []  # the signals received, counted in the status (`signals`)
+for number in (signal.SIGTERM, signal.SIGINT):
+    signal.signal(number, lambda *_: (stop.append(True), status.__setitem__("signals", len(stop))))
 parent = os.environ.get("SFL_STOP_WITH_PARENT")
 while True:
     if stop or (parent is not None and os.getppid() != int(parent)):

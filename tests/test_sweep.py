@@ -6,6 +6,7 @@ preempted run resumed. Real training through `sfl sweep` is the laptop pipeline'
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -17,6 +18,9 @@ from sfl_cli import sweep as sweeps
 from sfl_cli.errors import SflError
 
 FAKE = [sys.executable, str(Path(__file__).with_name("fake_train.py"))]
+# `sfl sweep SPEC` in a process of its own, with the stand-in trainer: python -c DRIVER SPEC *FAKE
+DRIVER = ("import sys; from sfl_cli import sweep; sweep.RunJob.program = sys.argv[2:]; "
+          "from sfl_cli.cli import main; sys.argv = ['sfl', 'sweep', sys.argv[1]]; main()")
 
 GRID = """\
 [sweep]
@@ -291,9 +295,7 @@ def test_a_killed_sweep_leaves_no_trainer_running_and_the_next_sweep_resumes_the
     training on unwatched; the next sweep resumes the run to its end."""
     monkeypatch.setenv("FAKE_SLEEP", "0.1")
     spec = write(tmp_path, """[sweep]\nout = "{out}"\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]\nupdates = 30\n""")
-    driver = ("import sys; from sfl_cli import sweep; sweep.RunJob.program = sys.argv[2:]; "
-              "from sfl_cli.cli import main; sys.argv = ['sfl', 'sweep', sys.argv[1]]; main()")
-    sweeping = subprocess.Popen([sys.executable, "-c", driver, str(spec), *FAKE], cwd=Path(__file__).parents[1],
+    sweeping = subprocess.Popen([sys.executable, "-c", DRIVER, str(spec), *FAKE], cwd=Path(__file__).parents[1],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     status = tmp_path / "exp" / "runs" / "minigrid-dr" / "status.json"
     deadline = time.monotonic() + 60
@@ -312,6 +314,40 @@ def test_a_killed_sweep_leaves_no_trainer_running_and_the_next_sweep_resumes_the
     assert run_cli("sweep", spec)[0] == 0
     assert json.loads(status.read_text())["state"] == "finished"
     assert "# resume (interrupted): sfl train --resume" in sweeps.log_path(tmp_path / "exp", "minigrid-dr").read_text()
+
+
+@pytest.mark.parametrize("name, to_group, code", [("SIGTERM", True, 143), ("SIGINT", False, 130)])
+def test_a_stopped_sweep_waits_for_its_trainer_to_checkpoint_and_starts_no_other_run(tmp_path, run_cli, fake_train,
+                                                                                  monkeypatch, name, to_group, code):
+    """A signal to `sfl sweep` (to its process group, as a terminal's Ctrl-C or `kill -- -PGID` sends it, or to
+    its pid alone) reaches the running `sfl train` exactly once: the trainer checkpoints (interrupted) and the
+    sweep waits for it, starts none of the runs still queued, and exits 128 + the signal's number with one line
+    on stderr. Waiting matters to a caller that counts its children's CPU time (experiments/laptop/run.sh)."""
+    monkeypatch.setenv("FAKE_SLEEP", "0.1")
+    spec = write(tmp_path, """[sweep]\nout = "{out}"\nconcurrent = 1\n[grid]\nenvs = ["minigrid"]\n"""
+                           """methods = ["dr", "sfl"]\nupdates = 30\n""")
+    sweeping = subprocess.Popen([sys.executable, "-c", DRIVER, str(spec), *FAKE], cwd=Path(__file__).parents[1],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    runs_dir = tmp_path / "exp" / "runs"
+    started = [path for path in (runs_dir / "minigrid-dr", runs_dir / "minigrid-sfl")]
+    deadline = time.monotonic() + 60
+    while not any((path / "status.json").exists() and json.loads((path / "status.json").read_text())["updates_done"] >= 2
+                  for path in started):
+        assert time.monotonic() < deadline and sweeping.poll() is None, "the sweep did not start its run"
+        time.sleep(0.05)
+    first = next(path for path in started if (path / "status.json").exists())
+    number = getattr(signal, name)
+    os.killpg(sweeping.pid, number) if to_group else sweeping.send_signal(number)
+    out, err = sweeping.communicate(timeout=60)
+    status = json.loads((first / "status.json").read_text())  # read as the sweep ends: the trainer has ended
+    assert sweeping.returncode == code
+    assert status["state"] == "interrupted" and status["signals"] == 1 and 2 <= status["updates_done"] < 30
+    assert [path for path in started if path.exists()] == [first]  # the queued run never started
+    assert err.strip().splitlines()[-1] == (f"sfl: error: sweep interrupted by {name} ({first.name} checkpointed); "
+                                            "run the sweep again to resume")
+    assert "interrupted" in out  # the status table
+    assert run_cli("sweep", spec)[0] == 0  # and the next sweep resumes it and trains the other
+    assert {json.loads((path / "status.json").read_text())["state"] for path in started} == {"finished"}
 
 
 def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):

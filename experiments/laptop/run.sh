@@ -257,14 +257,15 @@ record_time() {
   commit_files "$current's CPU time" "$plots/laptop-cpu-time.log"
   current=""
 }
-# wait_for_training: until no `sfl train` of this process group runs, at most 10 minutes. A signal to the group
-# reaches `sfl train` too, which checkpoints at its next update boundary and says "interrupted" in its status,
-# after `sfl sweep` has exited: the state saved then is that checkpoint.
+# wait_for_training: until no `sfl train` of OUT runs, at most 10 minutes. A signal to this script's process
+# group reaches `sfl sweep`, which passes it on to its `sfl train` (in a session of its own), waits for it to
+# checkpoint at its next update boundary and exits (so the trainer's CPU time is counted here). Should the
+# sweep have died without waiting (killed), its trainer stops the same way on its own: wait for that too.
 wait_for_training() {
-  local group i
-  group=$(ps -o pgid= -p $$ | tr -d ' ')
+  local runs i
+  runs="$(cd "$out" && pwd)/runs/"
   for i in $(seq 600); do
-    pgrep -g "$group" -f "sfl_cli train" > /dev/null || return 0
+    pgrep -f "sfl_cli train .*$runs" > /dev/null || return 0
     sleep 1
   done
 }

@@ -113,7 +113,11 @@ def sweep(
                 else:
                     say(f"{run.name}: failed: {detail}")
 
-            results = sweeps.run_local(plan, todo, jobs, on_event)
+            try:
+                results = sweeps.run_local(plan, todo, jobs, on_event)
+            except sweeps.Interrupted:
+                show_status(sweeps.status(plan.out), as_json)
+                raise
             failed = {name: result for name, result in results.items() if isinstance(result, str)}
     show_status(sweeps.status(plan.out), as_json)
     if failed:

@@ -19,12 +19,12 @@ this package holds their public names.
 
 from sfl_cli.sweep.experiment import (EARLIER, SNAPSHOT_FILE, STOPPED_BY, Growth, growth, lock, log_path, next_step, plan, record, run_dir,
                                       snapshot, snapshot_labels, snapshot_path, status, stopped_by, stored_runs)
-from sfl_cli.sweep.local import RunJob, default_concurrency, environment, run_local
+from sfl_cli.sweep.local import Interrupted, RunJob, default_concurrency, environment, run_local
 from sfl_cli.sweep.slurm import queued, slurm_executor, submit_slurm, wait_slurm
 from sfl_cli.sweep.spec import (BUDGET_KINDS, EXECUTORS, SLURM_KEYS, SWEEP_FILE, SWEEP_KEYS, Run, Sweep, command_line,
                                 load, select, snapshot_label, spec_line)
 
-__all__ = ["BUDGET_KINDS", "EARLIER", "Growth", "growth", "EXECUTORS", "SLURM_KEYS", "SNAPSHOT_FILE", "STOPPED_BY", "SWEEP_FILE", "SWEEP_KEYS", "Run", "RunJob",
+__all__ = ["BUDGET_KINDS", "EARLIER", "Growth", "growth", "EXECUTORS", "Interrupted", "SLURM_KEYS", "SNAPSHOT_FILE", "STOPPED_BY", "SWEEP_FILE", "SWEEP_KEYS", "Run", "RunJob",
            "Sweep", "command_line", "default_concurrency", "environment", "load", "lock", "log_path", "next_step",
            "plan", "queued", "record", "run_dir", "run_local", "select", "slurm_executor", "snapshot", "snapshot_label", "snapshot_labels", "snapshot_path",
            "spec_line", "status", "stopped_by", "stored_runs", "submit_slurm", "wait_slurm"]

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -28,6 +29,16 @@ def environment(sweep: Sweep) -> dict:
     return env
 
 
+class Interrupted(SflError):
+    """The local sweep was stopped by a signal: every `sfl train` it ran checkpointed and exited, no new one
+    started. Its exit code is the shell's, 128 + the signal's number (143 for SIGTERM, 130 for SIGINT)."""
+
+    def __init__(self, name: str, stopped: list[str]):
+        self.exit_code = 128 + getattr(signal, name).value
+        runs_text = f" ({', '.join(stopped)} checkpointed)" if stopped else ""
+        super().__init__(f"sweep interrupted by {name}{runs_text}; run the sweep again to resume")
+
+
 class RunJob:
     """One run, to its end: every `sfl train` it needs in turn (start or resume, then the next budget with
     `snapshots`), each a child process logging to EXP/logs/NAME.log. The callable of both executors; on
@@ -43,15 +54,25 @@ class RunJob:
         self.ended: Callable[[str], bool] | None = None
         self.program = self.program  # the class's, as the instance's: it travels to a SLURM node with the job
         self._child = None
+        # The local executor's: each `sfl train` in a session of its own, so that a signal reaches it once, from
+        # `interrupt` (a terminal's Ctrl-C or a signal to the sweep's process group would reach it too).
+        self.own_session = False
+        self._stop_signal: str | None = None  # the signal `interrupt` was given: start no `sfl train` after it
+        self._signals_sent = 0  # to the running child
+        self._lock = threading.RLock()  # re-entered by a second signal's handler
 
     def __getstate__(self):  # what submitit sends to the node: the run, not the child process
         return {"run": self.run, "out": self.out, "env": self.env, "program": self.program, "_child": None,
-                "ended": None}
+                "ended": None, "own_session": False, "_stop_signal": None, "_signals_sent": 0}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._lock = threading.RLock()
 
     def __call__(self) -> dict:
         log = log_path(self.out, self.run)
         log.parent.mkdir(parents=True, exist_ok=True)
-        while (step := next_step(self.run, self.out)) is not None:
+        while self._stop_signal is None and (step := next_step(self.run, self.out)) is not None:
             args, why = step
             if args is None:  # the run it matches (being trained beside it) has not made that copy yet
                 if self.ended is not None and self.ended(self.run.match_steps):
@@ -72,15 +93,35 @@ class RunJob:
                 # If this process ends (stopped, killed), the trainer stops at its next update boundary with a
                 # checkpoint rather than train on unwatched (stopping.PARENT_ENV).
                 env = {**(os.environ if self.env is None else self.env), stopping.PARENT_ENV: str(os.getpid())}
-                self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
-                                               env=env, preexec_fn=_ignore_usr2 if on_slurm else None)
+                with self._lock:
+                    if self._stop_signal is not None:
+                        break
+                    self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
+                                                   env=env, preexec_fn=_ignore_usr2 if on_slurm else None,
+                                                   start_new_session=self.own_session)
+                    self._signals_sent = 0
                 code = self._child.wait()
-                self._child = None
+                with self._lock:
+                    self._child = None
+            if self._stop_signal is not None:
+                break
             if code != 0:
                 tail = log.read_text().strip().splitlines()[-1:] or [""]
                 raise SflError(f"run {self.run.name}: `{command_line(args)}` exited with {code} ({tail[0][:200]}); "
                                f"log in {log}")
+        if self._stop_signal is not None:
+            return {}
         return runs.read_json(run_dir(self.out, self.run) / runs.STATUS)
+
+    def interrupt(self, name: str) -> None:
+        """The local sweep's signal `name` (SIGTERM, SIGINT): passed on to the running `sfl train` (the first
+        makes it checkpoint at its next update boundary, a second ends it at once, as for `sfl train` itself),
+        and no `sfl train` starts after it."""
+        with self._lock:
+            self._stop_signal = self._stop_signal or name
+            if self._child is not None and self._child.poll() is None:
+                self._child.send_signal(getattr(signal, name))
+                self._signals_sent += 1
 
     def stop(self, timeout: float = 60.0) -> None:
         """SIGTERM to the running `sfl train`, and wait for it to checkpoint and exit. Called from submitit's
@@ -140,24 +181,45 @@ def run_local(sweep: Sweep, todo: list[Run], concurrent: int, on_event: Callable
     env = environment(sweep)
     results = {}
     ended = set()  # the runs whose job has ended: a run that waits for one of them (match_steps) waits no more
-    with ThreadPoolExecutor(max_workers=concurrent) as pool:
-        futures, names = {}, {run.name for run in todo}
-        for run in todo:
-            job = RunJob(run, sweep.out, env)
-            job.ended = lambda name: name in ended or name not in names
-            futures[pool.submit(_local_job, job, on_event)] = run
-        for future in as_completed(futures):
-            run = futures[future]
-            ended.add(run.name)
-            try:
-                results[run.name] = future.result()
-                on_event("done", run, results[run.name])
-            except SflError as error:
-                results[run.name] = str(error)
-                on_event("failed", run, str(error))
+    jobs = []
+    for run in todo:
+        job = RunJob(run, sweep.out, env)
+        job.ended = lambda name: name in ended or name not in names
+        job.own_session = True
+        jobs.append(job)
+    names, stop = {run.name for run in todo}, []
+
+    def on_signal(number, frame):  # SIGTERM or SIGINT, in the main thread: every running trainer is told
+        stop.append(signal.Signals(number).name)
+        for job in jobs:
+            job.interrupt(stop[-1])
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {number: signal.signal(number, on_signal) for number in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        with ThreadPoolExecutor(max_workers=concurrent) as pool:
+            futures = {pool.submit(_local_job, job, on_event): job.run for job in jobs}
+            for future in as_completed(futures):
+                run = futures[future]
+                ended.add(run.name)
+                try:
+                    results[run.name] = future.result()
+                    if not stop:
+                        on_event("done", run, results[run.name])
+                except SflError as error:
+                    results[run.name] = str(error)
+                    if not stop:
+                        on_event("failed", run, str(error))
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+    if stop:
+        raise Interrupted(stop[0], [job.run.name for job in jobs if job._signals_sent])
     return results
 
 
 def _local_job(job: RunJob, on_event) -> dict:
-    on_event("start", job.run, None)
+    if job._stop_signal is None:
+        on_event("start", job.run, None)
     return job()
