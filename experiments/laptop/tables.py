@@ -214,21 +214,41 @@ def _dr_curves(steps_directory: Path, group: str) -> dict:
     return next(run for run in curves["runs"] if _method(run["run"], group) == "dr")["metrics"]
 
 
+# The plateau rule (plots/README.md, "When a budget is enough"): DR's probe success, the mean over seeds of the
+# smoothed curve against total_env_steps, has flattened when the last quarter of the step budget adds less
+# than this.
+PLATEAU_RISE = 0.03
+
+
+def _marks(success: dict) -> list[int]:
+    """Indices of the first probe, the first ones at or past ½ and ¾ of the curve's last x, and the last."""
+    return [0] + [next(i for i, x in enumerate(success["x"]) if x >= success["x"][-1] * fraction)
+                  for fraction in (0.5, 0.75)] + [len(success["x"]) - 1]
+
+
+def plateau(success: dict) -> tuple[float, bool]:
+    """DR's rise in probe success over the last quarter of the steps, and whether it is under PLATEAU_RISE."""
+    marks = _marks(success)
+    rise = success["mean"][marks[-1]] - success["mean"][marks[-2]]
+    return rise, rise < PLATEAU_RISE
+
+
 def distribution(directory: Path) -> str:
     """The level distribution: the unsolvable share of its plain draws, and DR's probe learnability (first and
-    last probe) and success (first, at ½ and ¾ of the steps, and last probe: a plateau when the last two
-    agree), mean over seeds of the smoothed curves."""
+    last probe) and success (first, at ½ and ¾ of the steps, and last probe), mean over seeds of the smoothed
+    curves, with the plateau rule's verdict on the last quarter."""
     group, _ = _parts(directory)
     drawn = _load(directory, "distribution.json")
     dr = _dr_curves(directory, group)
     learnability, success = dr["probe_learnability_mean"], dr["probe_success_mean"]
-    marks = [0] + [next(i for i, x in enumerate(success["x"]) if x >= success["x"][-1] * fraction)
-                   for fraction in (0.5, 0.75)] + [-1]
+    rise, flat = plateau(success)
     cells = [f"{drawn['unsolvable_fraction']:.3f} of {drawn['unsolvable_draws']:,}",
              f"{learnability['mean'][0]:.3f} → {learnability['mean'][-1]:.3f}",
-             " → ".join(f"{success['mean'][i]:.3f}" for i in marks)]
+             " → ".join(f"{success['mean'][i]:.3f}" for i in _marks(success)),
+             f"{rise:+.3f}: {'flat' if flat else 'rising'}"]
     return _table(["unsolvable draws", "DR probe learnability (first → last)",
-                   "DR probe success (first → at ½ and ¾ of the steps → last)"], [cells])
+                   "DR probe success (first → at ½ and ¾ of the steps → last)",
+                   f"last quarter (flat below +{PLATEAU_RISE:.2f})"], [cells])
 
 
 def _verdict(stats: dict, null: float = 0.0) -> str:
