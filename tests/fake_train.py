@@ -57,8 +57,15 @@ def save(state):
 
 
 stop = []  # the signals received, counted in the status (`signals`)
+
+
+def note_signal(*_):
+    stop.append(True)
+    status["signals"] = len(stop)
+
+
 for number in (signal.SIGTERM, signal.SIGINT):
-    signal.signal(number, lambda *_: (stop.append(True), status.__setitem__("signals", len(stop))))
+    signal.signal(number, note_signal)
 parent = os.environ.get("SFL_STOP_WITH_PARENT")
 while True:
     if stop or (parent is not None and os.getppid() != int(parent)):

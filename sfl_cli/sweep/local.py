@@ -58,12 +58,12 @@ class RunJob:
         # `interrupt` (a terminal's Ctrl-C or a signal to the sweep's process group would reach it too).
         self.own_session = False
         self._stop_signal: str | None = None  # the signal `interrupt` was given: start no `sfl train` after it
-        self._signals_sent = 0  # to the running child
+        self._signalled = False  # whether the running child was sent a signal by `interrupt`
         self._lock = threading.RLock()  # re-entered by a second signal's handler
 
     def __getstate__(self):  # what submitit sends to the node: the run, not the child process
         return {"run": self.run, "out": self.out, "env": self.env, "program": self.program, "_child": None,
-                "ended": None, "own_session": False, "_stop_signal": None, "_signals_sent": 0}
+                "ended": None, "own_session": False, "_stop_signal": None, "_signalled": False}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
@@ -99,7 +99,7 @@ class RunJob:
                     self._child = subprocess.Popen([*program, *args], stdout=handle, stderr=subprocess.STDOUT,
                                                    env=env, preexec_fn=_ignore_usr2 if on_slurm else None,
                                                    start_new_session=self.own_session)
-                    self._signals_sent = 0
+                    self._signalled = False
                 code = self._child.wait()
                 with self._lock:
                     self._child = None
@@ -121,7 +121,7 @@ class RunJob:
             self._stop_signal = self._stop_signal or name
             if self._child is not None and self._child.poll() is None:
                 self._child.send_signal(getattr(signal, name))
-                self._signals_sent += 1
+                self._signalled = True
 
     def stop(self, timeout: float = 60.0) -> None:
         """SIGTERM to the running `sfl train`, and wait for it to checkpoint and exit. Called from submitit's
@@ -215,7 +215,7 @@ def run_local(sweep: Sweep, todo: list[Run], concurrent: int, on_event: Callable
         for number, handler in previous.items():
             signal.signal(number, handler)
     if stop:
-        raise Interrupted(stop[0], [job.run.name for job in jobs if job._signals_sent])
+        raise Interrupted(stop[0], [job.run.name for job in jobs if job._signalled])
     return results
 
 
