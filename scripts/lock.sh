@@ -15,7 +15,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 uv=scripts/uv.sh
-common=(--generate-hashes --universal --fork-strategy fewest --python-version 3.11 --quiet
+common=(--generate-hashes --no-strip-extras --universal --fork-strategy fewest --python-version 3.11 --quiet
         --custom-compile-command "scripts/lock.sh")
 "$uv" pip compile pyproject.toml --extra test "${common[@]}" -o requirements/lock-test.txt "$@"
 "$uv" pip compile pyproject.toml --extra test --extra cuda -c requirements/lock-test.txt "${common[@]}" \

@@ -12,18 +12,25 @@ from packaging.utils import canonicalize_name
 from sfl_cli import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
-PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==([^\s;\\]+)")
+PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[([^\]]*)\])?==([^\s;\\]+)")  # name[extras]==version
 
 
-def pins(name: str) -> dict[str, str]:
-    """{canonical package name: version} of requirements/NAME; every entry is pinned and hashed."""
+def locked(name: str) -> dict[str, tuple[str, set[str]]]:
+    """{canonical package name: (version, extras on its line)} of requirements/NAME; every entry is pinned
+    and hashed."""
     text = (ROOT / "requirements" / name).read_text()
     found = {}
     for block in re.split(r"\n(?=[A-Za-z0-9])", text.split("\n", 2)[2]):  # after uv's two header lines
         match = PIN.match(block)
         assert match and "--hash=sha256:" in block, block[:80]
-        found[canonicalize_name(match[1])] = match[2]
+        extras = {canonicalize_name(extra.strip()) for extra in (match[2] or "").split(",") if extra.strip()}
+        found[canonicalize_name(match[1])] = (match[3], extras)
     return found
+
+
+def pins(name: str) -> dict[str, str]:
+    """{canonical package name: version} of requirements/NAME."""
+    return {package: version for package, (version, _) in locked(name).items()}
 
 
 def project() -> dict:
@@ -66,3 +73,26 @@ def test_this_environment_is_the_locked_one():
     locked = pins("lock-test.txt")
     installed = {name: importlib.metadata.version(name) for name in provenance.RECORDED}
     assert installed == {name: locked[name] for name in provenance.RECORDED}
+
+
+def test_the_lock_names_every_extra_a_locked_package_needs():
+    """pip's --require-hashes mode takes `google-api-core[grpc]` (needed by google-cloud-storage-control)
+    for a requirement of its own: unless the pinned line says `google-api-core[grpc]==…`, pip looks up the
+    newest release for it and refuses the install as unpinned (CI failed so once google-api-core 2.46.2 was
+    out). scripts/lock.sh's --no-strip-extras writes them; checked here for the packages installed."""
+    lock = locked("lock-test.txt")
+    missing = []
+    for dist in importlib.metadata.distributions():
+        parent = canonicalize_name(dist.metadata["Name"])
+        if parent not in lock:
+            continue
+        wanted_by_parent = lock[parent][1] | {""}
+        for text in dist.requires or []:
+            requirement = Requirement(text)
+            child = canonicalize_name(requirement.name)
+            needed = {canonicalize_name(extra) for extra in requirement.extras}
+            applies = requirement.marker is None or any(requirement.marker.evaluate({"extra": extra})
+                                                        for extra in wanted_by_parent)
+            if needed and applies and child in lock and not needed <= lock[child][1]:
+                missing.append(f"{parent} needs {child}[{','.join(sorted(needed))}]")
+    assert not missing, f"{missing}: run scripts/lock.sh (it passes --no-strip-extras)"

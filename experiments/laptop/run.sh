@@ -81,7 +81,7 @@ import importlib.metadata, re, sys
 lock = open(sys.argv[1]).read()
 differ = []
 for name in ("jax", "jaxlib", "flax", "optax", "numpy", "pyarrow"):
-    locked = re.search(rf"^{name}==([^ ;]+)", lock, re.M)[1]
+    locked = re.search(rf"^{name}(?:\[[^\]]*\])?==([^ ;]+)", lock, re.M)[1]
     try:
         installed = importlib.metadata.version(name)
     except importlib.metadata.PackageNotFoundError:
