@@ -229,11 +229,13 @@ def test_hardest_levels_by_hand(tmp_path):
     pq.write_table(pa.table({"level_id": [0, 1, 2, 3, 4], "shortest_path": pa.array([1.0, 2.0, 3.0, 4.0, None])}),
                    tmp_path / "levels.parquet")
     rows = []
-    for run, seed, successes in (("out/steps/toy-sfl", 0, [1.0, 0.5, 0.0, 0.0, 0.0]),
-                                 ("out/steps/toy-sfl", 1, [1.0, 0.0, 0.5, 0.0, 0.0]),
-                                 ("out/steps/toy-dr", 0, [0.5, 0.5, 0.0, 0.0, 1.0])):
+    for run, seed, successes in (("toy-sfl", 0, [1.0, 0.5, 0.0, 0.0, 0.0]),
+                                 ("toy-sfl", 1, [1.0, 0.0, 0.5, 0.0, 0.0]),
+                                 ("toy-dr", 0, [0.5, 0.5, 0.0, 0.0, 1.0])):
         rows += [(run, run.rsplit("-", 1)[1], seed, "A", level, success) for level, success in enumerate(successes)]
-    rows.append(("out/steps/toy-sfl", "sfl", 0, "B", 3, 1.0))  # pass B measures the worst again: not a ranking
+    # pass B measures the worst again (each seed has one, as `sfl cvar --out` writes): not a ranking
+    rows += [("toy-sfl", "sfl", 0, "B", 3, 1.0), ("toy-sfl", "sfl", 1, "B", 3, 1.0),
+             ("toy-dr", "dr", 0, "B", 2, 1.0)]
     columns = ["run", "method", "seed", "pass", "level_id", "success"]
     pq.write_table(pa.table({name: [row[i] for row in rows] for i, name in enumerate(columns)}),
                    results / "per_level.parquet")

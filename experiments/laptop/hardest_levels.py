@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from sfl_cli.evaluate.imported import read_long_table
+
 
 def bin_edges(values: np.ndarray, bins: int) -> np.ndarray:
     """Quantile edges of `values` (bins + 1 of them, ties merged: fewer bins when a feature has few values)."""
@@ -26,27 +28,20 @@ def bin_edges(values: np.ndarray, bins: int) -> np.ndarray:
 
 
 def hardest(results: Path, levels: Path | None = None, feature: str = "shortest_path", bins: int = 4) -> dict:
-    per_level = pq.read_table(results / "per_level.parquet", columns=["run", "method", "seed", "pass", "level_id",
-                                                                      "success"]).to_pydict()
-    levels = levels or Path(json.loads((results / "cvar.json").read_text())["levels"])
+    report = json.loads((results / "cvar.json").read_text())
+    levels = levels or Path(report["levels"])
     table = pq.read_table(levels, columns=["level_id", feature]).to_pydict()
     value_of = {level: value for level, value in zip(table["level_id"], table[feature]) if value is not None}
+    env = next((run["env"] for run in report.get("runs", []) if "env" in run), "unknown")  # a label only, here
+    groups = read_long_table(results / "per_level.parquet", env=env).groups  # the one reader of per-level tables
     # pass A: every level, the episodes that rank them (pass B measures only the worst again)
-    rows = [i for i, name in enumerate(per_level["pass"]) if name == "A"]
-    runs = list(dict.fromkeys(per_level["run"][i] for i in rows))
-    method = {per_level["run"][i]: per_level["method"][i] for i in rows}
-    ids = sorted({per_level["level_id"][i] for i in rows} & value_of.keys())
-    column = {level: j for j, level in enumerate(ids)}
-    # success[run][seed] -> per level (NaN: not evaluated)
-    success = {run: {} for run in runs}
-    for i in rows:
-        level = per_level["level_id"][i]
-        if level in column:
-            seeds = success[per_level["run"][i]]
-            seeds.setdefault(per_level["seed"][i], np.full(len(ids), np.nan))[column[level]] = per_level["success"][i]
-    by_run = {run: np.nanmean(np.stack(list(seeds.values())), axis=0) for run, seeds in success.items()}
-    solved_by_any = np.any(np.stack([np.nan_to_num(per_seed) > 0 for seeds in success.values()
-                                     for per_seed in seeds.values()]), axis=0)
+    keep = np.array([level in value_of for level in groups[0].level_ids.tolist()], bool)
+    ids = groups[0].level_ids[keep].tolist()
+    runs = [group.run for group in groups]
+    method = {group.run: group.method for group in groups}
+    per_seed = {group.run: np.stack([passes["A"][keep] for passes in group.success.values()]) for group in groups}
+    by_run = {run: success.mean(axis=0) for run, success in per_seed.items()}
+    solved_by_any = np.any(np.concatenate(list(per_seed.values())) > 0, axis=0)
     values = np.array([value_of[level] for level in ids], dtype=float)
     edges = bin_edges(values, bins)
     where = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, len(edges) - 2)
