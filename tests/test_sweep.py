@@ -288,6 +288,34 @@ updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
     assert [row["job_id"] for row in rows] == [job["job_id"] for job in submitted]
 
 
+def test_runjob_stop_checkpoints_the_trainer_and_starts_no_further_call(tmp_path, fake_train, monkeypatch):
+    """`RunJob.stop`, what submitit's checkpoint calls at a preemption or time limit: the running `sfl train` gets
+    one SIGTERM and checkpoints (interrupted), and the job starts no further `sfl train` (here the resume to
+    its next budget stop) before SLURM requeues it."""
+    import threading
+
+    monkeypatch.setenv("FAKE_SLEEP", "0.1")
+    sweep = sweeps.load(write(tmp_path, """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]
+methods = ["dr"]\nupdates = 40\nstep_budget = 4000\n"""))
+    sweeps.record(sweep)
+    job = sweeps.RunJob(sweep.runs[0], sweep.out)
+    answer = {}
+    worker = threading.Thread(target=lambda: answer.update(result=job()))
+    worker.start()
+    status = sweeps.run_dir(sweep.out, "minigrid-dr") / "status.json"
+    deadline = time.monotonic() + 60
+    while not (status.exists() and json.loads(status.read_text())["updates_done"] >= 2):
+        assert time.monotonic() < deadline and worker.is_alive(), "the run did not start"
+        time.sleep(0.05)
+    job.stop()
+    worker.join(60)
+    state = json.loads(status.read_text())
+    assert not worker.is_alive() and answer["result"] == {}
+    assert state["state"] == "interrupted" and state["signals"] == 1 and 2 <= state["updates_done"] < 20
+    log = sweeps.log_path(sweep.out, "minigrid-dr").read_text()
+    assert log.count("\n# ") + log.startswith("# ") == 1 and log.startswith("# start: sfl train")
+
+
 def test_a_killed_sweep_leaves_no_trainer_running_and_the_next_sweep_resumes_the_run(tmp_path, run_cli, fake_train,
                                                                                    monkeypatch):
     """`sfl sweep` killed on its own (SIGKILL: no handler runs): the `sfl train` it started sees its parent gone

@@ -124,13 +124,13 @@ class RunJob:
                 self._signalled = True
 
     def stop(self, timeout: float = 60.0) -> None:
-        """SIGTERM to the running `sfl train`, and wait for it to checkpoint and exit. Called from submitit's
-        signal handler while `__call__` waits on the child (holding Popen's wait lock), so this waits with
-        waitpid itself."""
+        """`interrupt("SIGTERM")`, and wait for the running `sfl train` to checkpoint and exit (killed after
+        `timeout` s). Called from submitit's signal handler while `__call__` waits on the child (holding
+        Popen's wait lock), so this waits with waitpid itself."""
+        self.interrupt("SIGTERM")
         child = self._child
-        if child is None or child.poll() is not None:
+        if child is None or not self._signalled:
             return
-        child.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
