@@ -153,6 +153,23 @@ updates = 10\nstep_budget = 300\ntime_budget = "5s"
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 3
 
 
+def test_a_copy_the_driver_never_took_is_taken_by_the_next_sweep(tmp_path, run_cli, fake_train):
+    """A driver that ends between its trainer's exit at a budget and the copy of that budget (as the laptop
+    pipeline's 60-wall SFL run did, its sweep stopped by a signal): the run is done, and the next sweep takes
+    the copy it is owed instead of counting it done without one."""
+    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
+updates = 10\nstep_budget = 300\ntime_budget = "5s"\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    shutil.rmtree(exp / "time" / "minigrid-dr")  # the copy of the last budget, never taken
+    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 1  # nothing left to train
+    code, _, err = run_cli("sweep", spec)
+    assert code == 0 and "0 runs to train" in err
+    assert json.loads((exp / "time" / "minigrid-dr" / "status.json").read_text())["updates_done"] == 5
+    assert (exp / "time" / "minigrid-dr" / sweeps.SNAPSHOT_FILE).exists()
+
+
 def test_snapshots_at_fractions_of_each_budget(tmp_path, run_cli, fake_train):
     # 100 env steps and 1 s per update: half the step budget (400) is reached at update 2, half the time budget
     # (6 s) at 3, the step budget at 4, the time budget at 6; each is a stop, so each copy is taken exactly there

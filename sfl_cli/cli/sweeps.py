@@ -80,6 +80,7 @@ def sweep(
         sweeps.slurm_executor(plan)  # refuses before anything is written when SLURM is out of reach
     with sweeps.lock(plan.out):
         sweeps.record(plan, chosen=chosen)
+        sweeps.take_owed_snapshots(plan.out, [run for run, step in steps if step is None])
         say = lambda text: stderr.print(f"[{time.strftime('%H:%M:%S')}] {text}", highlight=False, markup=False)
         done = len(steps) - len(todo)
         if plan.executor == "slurm":

@@ -18,7 +18,8 @@ this package holds their public names.
 """
 
 from sfl_cli.sweep.experiment import (EARLIER, SNAPSHOT_FILE, STOPPED_BY, Growth, growth, lock, log_path, next_step, plan, record, run_dir,
-                                      snapshot, snapshot_labels, snapshot_path, status, stopped_by, stored_runs)
+                                      snapshot, snapshot_labels, snapshot_path, status, stopped_by, stored_runs,
+                                      take_owed_snapshots)
 from sfl_cli.sweep.local import Interrupted, RunJob, default_concurrency, environment, run_local
 from sfl_cli.sweep.slurm import queued, slurm_executor, submit_slurm, wait_slurm
 from sfl_cli.sweep.spec import (BUDGET_KINDS, EXECUTORS, SLURM_KEYS, SWEEP_FILE, SWEEP_KEYS, Run, Sweep, command_line,

@@ -397,6 +397,14 @@ def plan(sweep: Sweep, chosen: list[Run] | None = None, growths: dict[str, Growt
     return steps
 
 
+def take_owed_snapshots(out: Path, done: list[Run]) -> None:
+    """The copies owed by runs a plan counts as done: a budget its trainer reached whose copy was never taken (the
+    driver ended between the trainer's exit and the copy). `next_step` acting takes them; a done run trains no
+    more. Call with the experiment's lock held."""
+    for run in done:
+        next_step(run, out)
+
+
 @contextlib.contextmanager
 def lock(out: Path):
     """One driver per experiment directory: the run directories' lock (`runs.holding`) on EXP/.sweep.lock,
