@@ -153,6 +153,23 @@ updates = 10\nstep_budget = 300\ntime_budget = "5s"
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 3
 
 
+def test_a_copy_the_driver_never_took_is_taken_by_the_next_sweep(tmp_path, run_cli, fake_train):
+    """A driver that ends between its trainer's exit at a budget and the copy of that budget (as the laptop
+    pipeline's 60-wall SFL run did, its sweep stopped by a signal): the run is done, and the next sweep takes
+    the copy it is owed instead of counting it done without one."""
+    text = """[sweep]\nout = "{out}"\nsnapshots = true\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
+updates = 10\nstep_budget = 300\ntime_budget = "5s"\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    shutil.rmtree(exp / "time" / "minigrid-dr")  # the copy of the last budget, never taken
+    assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 1  # nothing left to train
+    code, _, err = run_cli("sweep", spec)
+    assert code == 0 and "0 runs to train" in err
+    assert json.loads((exp / "time" / "minigrid-dr" / "status.json").read_text())["updates_done"] == 5
+    assert (exp / "time" / "minigrid-dr" / sweeps.SNAPSHOT_FILE).exists()
+
+
 def test_snapshots_at_fractions_of_each_budget(tmp_path, run_cli, fake_train):
     # 100 env steps and 1 s per update: half the step budget (400) is reached at update 2, half the time budget
     # (6 s) at 3, the step budget at 4, the time budget at 6; each is a stop, so each copy is taken exactly there
@@ -286,6 +303,34 @@ updates = 40\n[slurm]\ncpus = 1\nmem_gb = 1\ntime = "5m"\n"""
     assert "# start: sfl train --env minigrid --method dr" in log and "# resume (interrupted): sfl train --resume" in log
     assert "# resume" not in sweeps.log_path(sweep.out, "minigrid-sfl").read_text()
     assert [row["job_id"] for row in rows] == [job["job_id"] for job in submitted]
+
+
+def test_runjob_stop_checkpoints_the_trainer_and_starts_no_further_call(tmp_path, fake_train, monkeypatch):
+    """`RunJob.stop`, what submitit's checkpoint calls at a preemption or time limit: the running `sfl train` gets
+    one SIGTERM and checkpoints (interrupted), and the job starts no further `sfl train` (here the resume to
+    its next budget stop) before SLURM requeues it."""
+    import threading
+
+    monkeypatch.setenv("FAKE_SLEEP", "0.1")
+    sweep = sweeps.load(write(tmp_path, """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]
+methods = ["dr"]\nupdates = 40\nstep_budget = 4000\n"""))
+    sweeps.record(sweep)
+    job = sweeps.RunJob(sweep.runs[0], sweep.out)
+    answer = {}
+    worker = threading.Thread(target=lambda: answer.update(result=job()))
+    worker.start()
+    status = sweeps.run_dir(sweep.out, "minigrid-dr") / "status.json"
+    deadline = time.monotonic() + 60
+    while not (status.exists() and json.loads(status.read_text())["updates_done"] >= 2):
+        assert time.monotonic() < deadline and worker.is_alive(), "the run did not start"
+        time.sleep(0.05)
+    job.stop()
+    worker.join(60)
+    state = json.loads(status.read_text())
+    assert not worker.is_alive() and answer["result"] == {}
+    assert state["state"] == "interrupted" and state["signals"] == 1 and 2 <= state["updates_done"] < 20
+    log = sweeps.log_path(sweep.out, "minigrid-dr").read_text()
+    assert log.count("\n# ") + log.startswith("# ") == 1 and log.startswith("# start: sfl train")
 
 
 def test_a_killed_sweep_leaves_no_trainer_running_and_the_next_sweep_resumes_the_run(tmp_path, run_cli, fake_train,
