@@ -314,7 +314,7 @@ def difficulty(directory: Path) -> str:
         for table, key in (("steps", "step_budget"), ("time", "time_budget")):
             figures, copy = directory.parent / f"laptop-{group}-{table}", f"train-{table}-{group}-dr.json"
             value = _load(figures, copy).get(key) if (figures / "data" / copy).exists() else None
-            budget.append("—" if value is None else f"{value / 1e6:g} M" if table == "steps" else str(value))
+            budget.append("—" if value is None else f"{value / 1e6:.3g} M" if table == "steps" else str(value))
         cells = [group.removeprefix(f"{env}-"), ", ".join(budget), f"{drawn['unsolvable_fraction']:.3f}",
                  f"{_dr_curves(steps, group)['probe_learnability_mean']['mean'][-1]:.3f}"]
         for key in ("cvar10", "mean"):
