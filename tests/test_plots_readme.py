@@ -99,12 +99,13 @@ def test_budget_table_and_figure_by_hand(tmp_path):
     write(tmp_path / f"laptop-{group}-steps", f"steps-{group}-curves-total_env_steps.json", {"runs": [
         {"run": f"out/steps/{group}-dr", "metrics": {
             "probe_learnability_mean": {"x": [10, 20, 40, 60, 80], "mean": [0.1, 0.05, 0.03, 0.025, 0.02]},
-            "probe_success_mean": {"x": [10, 20, 40, 60, 80], "mean": [0.2, 0.5, 0.7, 0.74, 0.75]}}}]})
+            "probe_success_mean": {"x": [10, 20, 40, 60, 80], "mean": [0.2, 0.5, 0.7, 0.74, 0.745]}}}]})
     assert tables.make(f"laptop-{group}-steps/distribution", tmp_path).splitlines()[2] == \
-        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.700 → 0.740 → 0.750 | +0.010: flat |"  # ½, ¾: the first x ≥ 40, ≥ 60
-    # the plateau rule: the last quarter (from the first x at or past ¾ of the last) adds less than 0.03
+        "| 0.250 of 2,000 | 0.100 → 0.020 | 0.200 → 0.700 → 0.740 → 0.745 | +0.005: flat |"  # ½, ¾: the first x ≥ 40, ≥ 60
+    # the plateau rule: the last quarter (from the first x at or past ¾ of the last) adds less than 0.01
     assert tables.plateau({"x": [10, 20, 30, 40], "mean": [0.1, 0.2, 0.3, 0.4]}) == (pytest.approx(0.1), False)
-    assert tables.plateau({"x": [10, 20, 30, 40], "mean": [0.1, 0.2, 0.5, 0.52]}) == (pytest.approx(0.02), True)
+    assert tables.plateau({"x": [10, 20, 30, 40], "mean": [0.1, 0.2, 0.5, 0.508]}) == (pytest.approx(0.008), True)
+    assert tables.plateau({"x": [10, 20, 30, 40], "mean": [0.1, 0.2, 0.5, 0.525]})[1] is False  # +0.025: rising
     assert tables.plateau({"x": [10, 20, 35, 40], "mean": [0.1, 0.2, 0.5, 0.55]})[1] is False  # ¾ of 40 is 30: x 35
 
 

@@ -216,8 +216,11 @@ def _dr_curves(steps_directory: Path, group: str) -> dict:
 
 # The plateau rule (plots/README.md, "When a budget is enough"): DR's probe success, the mean over seeds of the
 # smoothed curve against total_env_steps, has flattened when the last quarter of the step budget adds less
-# than this.
-PLATEAU_RISE = 0.03
+# than this. It was 0.03 until the check it asked for: Minigrid 60 walls passed it at +0.025, and doubling its
+# budgets still added +0.041 to DR's probe and +0.07 to its mean success on the matched set. On a curve that
+# rises by b per doubling of the steps, the last quarter adds log2(4/3) b = 0.42 b: 0.01 keeps the next
+# doubling's gain near 0.02.
+PLATEAU_RISE = 0.01
 
 
 def _marks(success: dict) -> list[int]:
