@@ -70,9 +70,9 @@ def test_the_readme_install_and_ci_use_the_lock():
 def test_this_environment_is_the_locked_one():
     """The packages the numbers depend on are installed at the lock's versions (CI installs the lock; a
     failure here means another environment: pip install -r requirements/lock-test.txt)."""
-    locked = pins("lock-test.txt")
+    versions = pins("lock-test.txt")
     installed = {name: importlib.metadata.version(name) for name in provenance.RECORDED}
-    assert installed == {name: locked[name] for name in provenance.RECORDED}
+    assert installed == {name: versions[name] for name in provenance.RECORDED}
 
 
 def test_the_lock_names_every_extra_a_locked_package_needs():
