@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# A one-node SLURM on this machine for the slow tier's sweep test (tests/test_sweep.py): Debian's slurm-wlm and
+# A one-node SLURM on this machine for the slow tier's sweep test (tests/test_sweep_stopping.py): Debian's slurm-wlm and
 # munge, configured for localhost (this host's name, its cores, memory below what is free) and started as root.
 # Idempotent: installs what is missing, rewrites the config, restarts nothing that already answers.
 # Usage (as root): .ci/slurm-setup.sh   Without root or apt it says so and exits 0 (the test then skips).
