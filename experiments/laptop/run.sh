@@ -248,7 +248,8 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$out/jax-cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS:-0}
 # CPU seconds (user + system) of this shell and of its children that have ended (/proc/PID/stat fields 14-17).
 cpu_seconds() { awk -v tick="$(getconf CLK_TCK)" '{printf "%.1f", ($14 + $15 + $16 + $17) / tick}' "/proc/$$/stat"; }
-# One line per group and call of this script, an interrupted one too (marked): a group's total is the sum of its lines.
+# One line per group and call of this script, one interrupted or ended by an error too (marked): a group's total is
+# the sum of its lines.
 current=""
 record_time() {
   [ -n "$current" ] || return 0
@@ -269,7 +270,9 @@ wait_for_training() {
     sleep 1
   done
 }
-trap '[ -z "$current" ] || { wait_for_training; save_state "$current"; }; record_time ", interrupted"' EXIT
+# The EXIT trap's line says why the call ended: a signal (143, 130) is an interruption, any other status an error.
+trap 'code=$?; [ -z "$current" ] || { wait_for_training; save_state "$current"; }
+      case $code in 130|143) record_time ", interrupted" ;; *) record_time ", ended by an error (exit $code)" ;; esac' EXIT
 trap 'exit 143' TERM INT
 for name in "${groups[@]}"; do
   say "group $name; results in $out, figures in $plots/laptop-$name-{steps,time}"
