@@ -1,6 +1,7 @@
 """What the `sfl sweep` tests share: the stand-in for `sfl train` (tests/fake_train.py), a driver that runs
 `sfl sweep` in a process of its own with it, a small grid spec, and the fixture that puts the stand-in in place."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -44,3 +45,8 @@ def write(tmp_path, text):
 @pytest.fixture
 def fake_train(monkeypatch):
     monkeypatch.setattr(sweeps.RunJob, "program", FAKE)
+
+
+def updates_done(run_directory):
+    """The updates a run (or a copy of one) had made, from its status.json."""
+    return json.loads((run_directory / "status.json").read_text())["updates_done"]

@@ -13,7 +13,7 @@ import pytest
 
 from sfl_cli import sweep as sweeps
 from sfl_cli.errors import SflError
-from sweep_support import GRID, fake_train, write  # noqa: F401  (fake_train: a fixture)
+from sweep_support import GRID, fake_train, updates_done, write  # noqa: F401  (fake_train: a fixture)
 
 
 def test_the_grid_expands_into_named_runs_with_their_commands(tmp_path):
@@ -103,8 +103,8 @@ updates = 10\nstep_budget = 300\ntime_budget = "5s"
     assert run_cli("sweep", spec)[0] == 0
     exp = tmp_path / "exp"
     for name in ("minigrid-dr", "minigrid-sfl"):
-        assert json.loads((exp / "steps" / name / "status.json").read_text())["updates_done"] == 3
-        assert json.loads((exp / "time" / name / "status.json").read_text())["updates_done"] == 5
+        assert updates_done(exp / "steps" / name) == 3
+        assert updates_done(exp / "time" / name) == 5
     log = sweeps.log_path(exp, "minigrid-dr").read_text()
     assert f"# resume to the time budget: sfl train --resume {exp}/runs/minigrid-dr --time-budget 5s --step-budget 0" \
         in log
@@ -127,7 +127,7 @@ updates = 10\nstep_budget = 300\ntime_budget = "5s"\n"""
     assert run_cli("sweep", spec, "--dry-run")[1].count(": done") == 1  # nothing left to train
     code, _, err = run_cli("sweep", spec)
     assert code == 0 and "0 runs to train" in err
-    assert json.loads((exp / "time" / "minigrid-dr" / "status.json").read_text())["updates_done"] == 5
+    assert updates_done(exp / "time" / "minigrid-dr") == 5
     assert (exp / "time" / "minigrid-dr" / sweeps.SNAPSHOT_FILE).exists()
 
 
@@ -139,7 +139,7 @@ updates = 10\nstep_budget = 400\ntime_budget = "6s"\n"""
     spec = write(tmp_path, text)
     assert run_cli("sweep", spec)[0] == 0
     exp = tmp_path / "exp"
-    done = {label: json.loads((exp / label / "minigrid-dr" / "status.json").read_text())["updates_done"]
+    done = {label: updates_done(exp / label / "minigrid-dr")
             for label in ("steps-0.5", "time-0.5", "steps", "time")}
     assert done == {"steps-0.5": 2, "time-0.5": 3, "steps": 4, "time": 6}
     log = sweeps.log_path(exp, "minigrid-dr").read_text()

@@ -9,7 +9,7 @@ import shutil
 from pathlib import Path
 
 from sfl_cli import sweep as sweeps
-from sweep_support import GRID, fake_train, write  # noqa: F401  (fake_train: a fixture)
+from sweep_support import GRID, fake_train, updates_done, write  # noqa: F401  (fake_train: a fixture)
 
 
 def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):
@@ -21,7 +21,7 @@ updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
     spec = write(tmp_path, text)
     assert run_cli("sweep", spec)[0] == 0
     exp = tmp_path / "exp"
-    done = lambda path: json.loads((path / "minigrid-dr" / "status.json").read_text())["updates_done"]
+    done = lambda path: updates_done(path / "minigrid-dr")
     spec.write_text(spec.read_text().replace("step_budget = 400", "step_budget = 800").replace('"6s"', '"12s"'))
     code, out, err = run_cli("sweep", spec, "--dry-run")
     assert code == 0 and (exp / "steps").exists() and not (exp / sweeps.EARLIER).exists()  # a dry run moves nothing
@@ -99,7 +99,7 @@ updates = 20\nstep_budget = 300\n"""
     exp = tmp_path / "exp"
     stored = json.loads((exp / "sweep.json").read_text())["runs"]
     assert (stored["minigrid-dr"]["step_budget"], stored["minigrid-sfl"]["step_budget"]) == (600, 300)
-    done = lambda path: json.loads((path / "status.json").read_text())["updates_done"]
+    done = updates_done
     assert (done(exp / "steps" / "minigrid-dr"), done(exp / "steps" / "minigrid-sfl")) == (6, 3)
     assert done(exp / "earlier" / "steps-300" / "minigrid-dr") == 3 and not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
     assert run_cli("sweep", spec)[0] == 0  # now the other one
@@ -121,7 +121,7 @@ updates = 20\nstep_budget = 300\n"""
     assert run_cli("sweep", spec)[0] == 0
     stored = json.loads((exp / "sweep.json").read_text())["runs"]
     assert (stored["minigrid-dr"]["step_budget"], stored["minigrid-sfl"]["step_budget"]) == (600, 600)
-    done = lambda path: json.loads((path / "status.json").read_text())["updates_done"]
+    done = updates_done
     assert (done(exp / "steps" / "minigrid-dr"), done(exp / "steps" / "minigrid-sfl")) == (6, 6)
     assert not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
 
