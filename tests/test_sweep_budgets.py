@@ -51,6 +51,27 @@ updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
     assert code == 1 and "(step_budget: 1200 -> 400" in err and "only their budgets may grow" in err
 
 
+def test_a_grown_run_whose_copies_hold_no_checkpoint_trains_again_from_the_start(tmp_path, run_cli, fake_train):
+    # Copies at updates 2 (200 steps), 3 (3 s), 4 (400 steps) and 6 (6 s). Grown x1.5 (600 / 9 s), the run is past
+    # the new stops at 300 steps and 4.5 s with no copy there; its copy before both (update 2) is kept without its
+    # checkpoint, as experiments/laptop/state.py keeps copies, so there is nothing to train on from: it starts again.
+    text = """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
+updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
+    spec = write(tmp_path, text)
+    assert run_cli("sweep", spec)[0] == 0
+    exp = tmp_path / "exp"
+    for label in ("steps-0.5", "steps", "time-0.5", "time"):
+        (exp / label / "minigrid-dr" / "checkpoint.msgpack").unlink()
+    spec.write_text(spec.read_text().replace("step_budget = 400", "step_budget = 600").replace('"6s"', '"9s"'))
+    code, out, err = run_cli("sweep", spec, "--dry-run")
+    assert code == 0 and ("trains again from the start (its copies before that stop hold no checkpoint to train on "
+                          "from)") in err
+    assert "sfl train --env minigrid --method dr" in out and "--resume" not in out
+    assert run_cli("sweep", spec)[0] == 0
+    assert {label: updates_done(exp / label / "minigrid-dr") for label in ("steps-0.5", "steps", "time")} == {
+        "steps-0.5": 3, "steps": 6, "time": 9}
+
+
 def test_a_run_that_finished_its_updates_cannot_grow_and_one_without_snapshots_goes_on_to_its_new_budget(
         tmp_path, run_cli, fake_train):
     spec = write(tmp_path, GRID)

@@ -125,6 +125,9 @@ class Growth:
     # When the run has passed a new stop it holds no copy at: the snapshot it goes back to, (where it is, where it
     # will be), both relative to EXP; ("", "") to start again; None: it continues from where it is.
     rewind: tuple[str, str] | None = None
+    # Starting again although it holds copies before the stop: none of them has a checkpoint to train on from
+    # (a copy kept without it, as experiments/laptop/state.py keeps them).
+    no_checkpoint: bool = False
 
     def copies(self) -> dict[str, str]:
         """{snapshot label the run will hold: where that copy is now} (its moves carried out)."""
@@ -137,6 +140,8 @@ class Growth:
         if self.rewind is not None:
             text += ("; it is past a new stop without a copy there, and trains again from " +
                      (f"its {self.rewind[1].rsplit('/', 1)[0]} copy" if self.rewind[0] else "the start"))
+            if self.no_checkpoint:
+                text += " (its copies before that stop hold no checkpoint to train on from)"
         return text
 
 
@@ -175,14 +180,15 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
         if target != label:
             moves.append((f"{label}/{run.name}", f"{target}/{run.name}"))
         if (path / runs.STATUS).exists():
-            copies.append((runs.read_json(path / runs.STATUS), f"{label}/{run.name}", f"{target}/{run.name}"))
+            copies.append((runs.read_json(path / runs.STATUS), f"{label}/{run.name}", f"{target}/{run.name}",
+                           (path / runs.CHECKPOINT).exists()))
     # A new stop the run has passed where it holds no copy: it goes back to its latest snapshot before every such
     # stop (or to the start) and trains again from there. Training is deterministic by seed, resumed or not, so
     # it retraces the same updates, and the copies it keeps are points of the same run.
     spent = _spent(status)
     passed = [(kind, fraction * run.budget(kind)) for label, kind, fraction in run.stops()
               if label not in labels and _reached(spent[kind], fraction * run.budget(kind))]
-    rewind = None
+    rewind, no_checkpoint = None, False
     if passed and run.match_steps is not None:
         # Its step stops are the matched run's spends, known only once that run has trained to them: going back
         # to a copy before them is not something it can tell. (Grown x2, the old stops are the new ones.)
@@ -191,10 +197,12 @@ def growth(out: Path, old: dict, run: Run, changes: list[str]) -> Growth | None:
                        f"trained past the new {kind} stop at {amount:g} where it holds no copy: such a run grows only to "
                        f"stops it has not passed (x2 or x4 of [0.25, 0.5, 1]), or give it another name or --out")
     if passed:
-        earlier = [(copy.get("updates_done", 0), where, moved) for copy, where, moved in copies
-                   if not any(_reached(_spent(copy)[kind], stop) for kind, stop in passed)]
+        before_stops = [(copy.get("updates_done", 0), where, moved, resumable) for copy, where, moved, resumable
+                        in copies if not any(_reached(_spent(copy)[kind], stop) for kind, stop in passed)]
+        earlier = [(updates, where, moved) for updates, where, moved, resumable in before_stops if resumable]
         rewind = max(earlier)[1:] if earlier else ("", "")
-    return Growth(run.name, tuple(changes), tuple(moves), frozenset(labels), rewind)
+        no_checkpoint = bool(before_stops) and not earlier
+    return Growth(run.name, tuple(changes), tuple(moves), frozenset(labels), rewind, no_checkpoint)
 
 
 def _stopped_at(status: dict, steps: float) -> bool:
