@@ -12,13 +12,16 @@ from sfl_cli import sweep as sweeps
 from sweep_support import GRID, fake_train, updates_done, write  # noqa: F401  (fake_train: a fixture)
 
 
-def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):
-    # 100 env steps and 1 s per update. Budgets 400 steps / 6 s with snapshots at ½: copies at updates 2, 3, 4, 6.
-    # Doubled (800 / 12 s), the old whole copies are the new halves, the old halves sit at no fraction (earlier/),
-    # and the run goes on from update 6 to the new stops, at 8 and 12.
-    text = """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
+# One DR run, 100 env steps and 1 s per update (the stand-in), budgets 400 steps / 6 s with snapshots at ½:
+# copies at updates 2 (200 steps), 3 (3 s), 4 (400 steps) and 6 (6 s).
+HALVES = """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
 updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
-    spec = write(tmp_path, text)
+
+
+def test_grown_budgets_continue_the_run_and_move_its_snapshots_to_their_new_fractions(tmp_path, run_cli, fake_train):
+    # HALVES doubled (800 / 12 s): the old whole copies are the new halves, the old halves sit at no fraction
+    # (earlier/), and the run goes on from update 6 to the new stops, at 8 and 12.
+    spec = write(tmp_path, HALVES)
     assert run_cli("sweep", spec)[0] == 0
     exp = tmp_path / "exp"
     done = lambda path: updates_done(path / "minigrid-dr")
@@ -52,12 +55,10 @@ updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
 
 
 def test_a_grown_run_whose_copies_hold_no_checkpoint_trains_again_from_the_start(tmp_path, run_cli, fake_train):
-    # Copies at updates 2 (200 steps), 3 (3 s), 4 (400 steps) and 6 (6 s). Grown x1.5 (600 / 9 s), the run is past
-    # the new stops at 300 steps and 4.5 s with no copy there; its copy before both (update 2) is kept without its
-    # checkpoint, as experiments/laptop/state.py keeps copies, so there is nothing to train on from: it starts again.
-    text = """[sweep]\nout = "{out}"\nsnapshots = [0.5]\n[grid]\nenvs = ["minigrid"]\nmethods = ["dr"]
-updates = 20\nstep_budget = 400\ntime_budget = "6s"\n"""
-    spec = write(tmp_path, text)
+    # HALVES grown x1.5 (600 / 9 s): the run is past the new stops at 300 steps and 4.5 s with no copy there; its
+    # copy before both (update 2) is kept without its checkpoint, as experiments/laptop/state.py keeps copies, so
+    # there is nothing to train on from: it starts again.
+    spec = write(tmp_path, HALVES)
     assert run_cli("sweep", spec)[0] == 0
     exp = tmp_path / "exp"
     for label in ("steps-0.5", "steps", "time-0.5", "time"):
@@ -120,11 +121,11 @@ updates = 20\nstep_budget = 300\n"""
     exp = tmp_path / "exp"
     stored = json.loads((exp / "sweep.json").read_text())["runs"]
     assert (stored["minigrid-dr"]["step_budget"], stored["minigrid-sfl"]["step_budget"]) == (600, 300)
-    done = updates_done
-    assert (done(exp / "steps" / "minigrid-dr"), done(exp / "steps" / "minigrid-sfl")) == (6, 3)
-    assert done(exp / "earlier" / "steps-300" / "minigrid-dr") == 3 and not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
+    assert (updates_done(exp / "steps" / "minigrid-dr"), updates_done(exp / "steps" / "minigrid-sfl")) == (6, 3)
+    assert updates_done(exp / "earlier" / "steps-300" / "minigrid-dr") == 3
+    assert not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
     assert run_cli("sweep", spec)[0] == 0  # now the other one
-    assert done(exp / "steps" / "minigrid-sfl") == 6
+    assert updates_done(exp / "steps" / "minigrid-sfl") == 6
 
 
 def test_a_run_that_never_started_takes_new_budgets_without_a_growth(tmp_path, run_cli, fake_train):
@@ -142,8 +143,7 @@ updates = 20\nstep_budget = 300\n"""
     assert run_cli("sweep", spec)[0] == 0
     stored = json.loads((exp / "sweep.json").read_text())["runs"]
     assert (stored["minigrid-dr"]["step_budget"], stored["minigrid-sfl"]["step_budget"]) == (600, 600)
-    done = updates_done
-    assert (done(exp / "steps" / "minigrid-dr"), done(exp / "steps" / "minigrid-sfl")) == (6, 6)
+    assert (updates_done(exp / "steps" / "minigrid-dr"), updates_done(exp / "steps" / "minigrid-sfl")) == (6, 6)
     assert not (exp / "earlier" / "steps-300" / "minigrid-sfl").exists()
 
 
