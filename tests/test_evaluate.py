@@ -472,3 +472,18 @@ def test_multi_robot_evaluation_end_to_end(run_cli, tmp_path):
     code, out, err = run_cli("eval", a, "--test-set", path, "--episodes", 3, "--json")
     assert code == 0, err
     assert [level["success"]["per_seed"] for level in json.loads(out)["runs"][0]["levels"]] == [[0.5, 0.5], [1.0, 1.0]]
+
+
+def test_the_test_set_figure_draws_a_mean_a_rounding_error_outside_its_interval(tmp_path):
+    """Seeds' successes 0.6, 0.8, 0.7 average to 0.6999999999999998 while every bootstrap resample of
+    the one level gives the interval [0.7, 0.7] (measured on a JaxNav run); the bars were refused then."""
+    from sfl_cli.plotting import evaluation as figures
+    mean = sum([0.6, 0.8, 0.7]) / 3
+    assert mean < 0.7
+    band = {"mean": mean, "ci": [0.7, 0.7], "ci_level": 95.0, "per_seed": [0.6, 0.8, 0.7]}
+    assert figures._band(band) == (mean, 0.0, 0.7 - mean)
+    level = {"name": "SingleNav1", "success": band, "mean_return": {"mean": 1.0, "ci": [0.5, 1.5], "ci_level": 95.0}}
+    report = {"test_set": "single", "episodes": 10, "levels": ["SingleNav1"],
+              "runs": [{"run": "plr", "levels": [level], "mean_success": band}]}
+    figures.hand_designed_figure(report, tmp_path / "test-set.png")
+    assert (tmp_path / "test-set.png").stat().st_size > 0

@@ -15,11 +15,15 @@ def _missing(value) -> bool:
 
 
 def _band(values: dict) -> tuple[float, float, float]:
-    """(mean, distance down, distance up): the bootstrap interval when there is one, else ± SE (0 if none)."""
+    """(mean, distance down, distance up): the bootstrap interval when there is one, else ± SE (0 if none).
+
+    A distance is never below 0: a mean summed in another order than its interval's bounds can lie a rounding
+    error outside them (0.6999999999999998 in [0.7, 0.7]), and matplotlib refuses negative error bars."""
     mean = values["mean"]
     if "ci" in values:
         low, high = values["ci"]
-        return mean, 0.0 if _missing(low) else mean - low, 0.0 if _missing(high) else high - mean
+        return (mean, 0.0 if _missing(low) else max(0.0, mean - low),
+                0.0 if _missing(high) else max(0.0, high - mean))
     se = 0.0 if _missing(values["se"]) else values["se"]
     return mean, se, se
 
