@@ -351,9 +351,10 @@ def budget_figure(plots: Path, group: str) -> Path:
                     continue
                 x = [row["fraction"] + offset for row in points]
                 y = [row[key]["value"] for row in points]
+                low, high = zip(*(row[key]["ci"] or [value, value] for value, row in zip(y, points)))
                 # never below 0: a paired difference can lie a rounding error outside its interval
-                errors = [[max(0.0, value - (row[key]["ci"] or [value, value])[0]) for value, row in zip(y, points)],
-                          [max(0.0, (row[key]["ci"] or [value, value])[1] - value) for value, row in zip(y, points)]]
+                errors = [[max(0.0, v - bound) for v, bound in zip(y, low)],
+                          [max(0.0, bound - v) for v, bound in zip(y, high)]]
                 ax.errorbar(x, y, yerr=errors, marker="o", capsize=3, label=f"SFL − {method.upper()}")
             ax.axhline(0, color="grey", linewidth=0.8)
             ax.set_title(f"{title}, {'step' if table == 'steps' else 'time'} budget")
